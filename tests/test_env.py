@@ -1,7 +1,11 @@
-"""The Gymnasium environments in real time on the simulated UR5 (started per environment).
+"""The Gymnasium environments on the simulated UR5, in both clocks.
 
-Wall-clock tests of a few tens of seconds each; bounds are generous for a shared
-2-core machine. Exact figures come from benchmarks/bench_env.py.
+Real-time tests (marked ``realtime``; the simulator runs in its own process, started
+per environment) take a few tens of seconds each, with bounds generous for a shared
+2-core machine; exact figures come from benchmarks/bench_env.py. The same checks in
+simulated time take a fraction of a second; tests of what only the wall clock has
+(an agent that stops stepping) run in real time only, and the long random-action
+checks in simulated time only.
 """
 
 from __future__ import annotations
@@ -16,7 +20,8 @@ from gymnasium.utils.env_checker import check_env
 import reachlab
 from reachlab.env import UR5ReacherEnv
 
-pytestmark = pytest.mark.realtime
+REAL = pytest.param("real", marks=pytest.mark.realtime)
+BOTH_CLOCKS = pytest.mark.parametrize("clock", ["sim", REAL])
 
 BOUNDARY_MARGIN_M = 0.05
 """How far outside the fingertip boundary random actions may carry it (docs/task.md)."""
@@ -24,17 +29,18 @@ JOINT_MARGIN_RAD = 0.05
 
 
 @pytest.fixture
-def env2d() -> Iterator[UR5ReacherEnv]:
-    env = gym.make("reachlab/UR5Reacher2D-v0")
+def env2d(clock: str) -> Iterator[UR5ReacherEnv]:
+    env = gym.make("reachlab/UR5Reacher2D-v0", clock=clock)
     try:
         yield env.unwrapped  # type: ignore[misc]
     finally:
         env.close()
 
 
+@BOTH_CLOCKS
 @pytest.mark.parametrize("env_id", reachlab.ENVIRONMENT_IDS)
-def test_check_env_passes(env_id: str) -> None:
-    env = gym.make(env_id)
+def test_check_env_passes(env_id: str, clock: str) -> None:
+    env = gym.make(env_id, clock=clock)
     try:
         check_env(env.unwrapped, skip_render_check=True)
         observation, _ = env.reset(seed=1)
@@ -69,15 +75,16 @@ def run_episode(env: UR5ReacherEnv, policy, seed: int | None = None) -> tuple[fl
     return total, info
 
 
+@BOTH_CLOCKS
 def test_scripted_reaching_beats_random_and_reaches_within_2_cm(env2d: UR5ReacherEnv) -> None:
     scripted = [
         run_episode(env2d, lambda o: jacobian_policy(env2d, o), seed=7 if i == 0 else None)
-        for i in range(10)
+        for i in range(6)
     ]
     rng = np.random.default_rng(0)
-    random = [run_episode(env2d, lambda o: rng.uniform(-0.3, 0.3, 2)) for _ in range(3)]
+    random = [run_episode(env2d, lambda o: rng.uniform(-0.3, 0.3, 2)) for _ in range(2)]
     final_cm = [info["distance"] * 100 for _, info in scripted]
-    assert sum(d < 2.0 for d in final_cm) >= 6, final_cm
+    assert sum(d < 2.0 for d in final_cm) >= 4, final_cm
     scripted_return = np.mean([r for r, _ in scripted])
     random_return = np.mean([r for r, _ in random])
     assert scripted_return > random_return + 0.3 * abs(random_return), (
@@ -89,6 +96,7 @@ def test_scripted_reaching_beats_random_and_reaches_within_2_cm(env2d: UR5Reache
     assert all(info["overruns"] == 0 for _, info in scripted)
 
 
+@pytest.mark.parametrize("clock", ["sim"])
 def test_random_actions_for_60_s_stay_inside_the_boundaries(env2d: UR5ReacherEnv) -> None:
     task = env2d.task
     worst_outside_m, worst_joint_rad, steps = 0.0, 0.0, 0
@@ -112,9 +120,9 @@ def test_random_actions_for_60_s_stay_inside_the_boundaries(env2d: UR5ReacherEnv
 
 
 def test_smoothed_position_control_with_random_actions_never_protective_stops() -> None:
-    env = gym.make("reachlab/UR5Reacher2D-v0", control="position")
+    env = gym.make("reachlab/UR5Reacher2D-v0", control="position", clock="sim")
     try:
-        for _ in range(4):
+        for _ in range(40):
             env.reset()
             done = False
             while not done:
@@ -125,8 +133,11 @@ def test_smoothed_position_control_with_random_actions_never_protective_stops() 
         env.close()
 
 
-def test_direct_servoj_with_random_set_points_protective_stops_and_the_env_recovers() -> None:
-    env = gym.make("reachlab/UR5Reacher2D-v0", control="direct_position")
+@BOTH_CLOCKS
+def test_direct_servoj_with_random_set_points_protective_stops_and_the_env_recovers(
+    clock: str,
+) -> None:
+    env = gym.make("reachlab/UR5Reacher2D-v0", control="direct_position", clock=clock)
     try:
         env.reset(seed=3)
         stopped = False
@@ -147,9 +158,10 @@ def test_direct_servoj_with_random_set_points_protective_stops_and_the_env_recov
         env.close()
 
 
-def test_sequential_runtime_and_action_delay_runtime_both_reach() -> None:
+@BOTH_CLOCKS
+def test_sequential_runtime_and_action_delay_runtime_both_reach(clock: str) -> None:
     for options in ({"runtime": "sequential"}, {"action_delay": "exponential:0.08"}):
-        env = gym.make("reachlab/UR5Reacher2D-v0", **options)
+        env = gym.make("reachlab/UR5Reacher2D-v0", clock=clock, **options)
         try:
             unwrapped = env.unwrapped
             _, info = run_episode(unwrapped, lambda o, e=unwrapped: jacobian_policy(e, o), seed=5)
@@ -158,11 +170,13 @@ def test_sequential_runtime_and_action_delay_runtime_both_reach() -> None:
             env.close()
 
 
-def test_target_sequence_is_the_same_across_setups() -> None:
+def test_target_sequence_is_the_same_across_setups_and_clocks() -> None:
     sequences = []
     for options in (
         {},
         {"cycle_s": 0.08},
+        {"runtime": "sequential"},
+        {"link": "wifi"},
         {"control": "position"},
         {"action_delay": "exponential:0.08", "actuation_delay": "exponential:0.002"},
     ):
@@ -175,6 +189,18 @@ def test_target_sequence_is_the_same_across_setups() -> None:
         np.testing.assert_array_equal(np.array(sequence), np.array(sequences[0]))
 
 
+@pytest.mark.realtime
+def test_target_sequence_is_the_same_in_both_clocks() -> None:
+    sequences = []
+    for clock in ("sim", "real"):
+        env = gym.make("reachlab/UR5Reacher2D-v0", seed=11, clock=clock)
+        try:
+            sequences.append([env.reset()[1]["target"] for _ in range(2)])
+        finally:
+            env.close()
+    np.testing.assert_array_equal(np.array(sequences[0]), np.array(sequences[1]))
+
+
 def test_options_are_validated() -> None:
     with pytest.raises(ValueError, match="robot"):
         UR5ReacherEnv(robot="moon")
@@ -184,6 +210,7 @@ def test_options_are_validated() -> None:
         UR5ReacherEnv(control="torque")
 
 
+@pytest.mark.parametrize("clock", [REAL])
 def test_the_arm_is_held_still_while_the_agent_is_not_stepping(env2d: UR5ReacherEnv) -> None:
     import time
 

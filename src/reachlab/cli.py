@@ -144,7 +144,9 @@ def probe(
         Console().print(report.to_table())
 
 
-measure_app = typer.Typer(help="Measure a controller's streams.", no_args_is_help=True)
+measure_app = typer.Typer(
+    help="Measure a controller's streams, or how the two clocks agree.", no_args_is_help=True
+)
 app.add_typer(measure_app, name="measure")
 
 
@@ -195,6 +197,30 @@ def measure_interarrival(
     )  # fmt: skip
     typer.echo(describe(record))
     typer.echo(f"wrote {csv_path} and {png_path}")
+
+
+@measure_app.command("agreement")
+def measure_agreement(
+    episodes: int = typer.Option(5, min=1, help="Episodes in each clock."),
+    seed: int = typer.Option(0, min=0, help="Trial seed (targets, delays, links)."),
+    policy: str = typer.Option("jacobian", help="jacobian (closed loop) or sine (open loop)."),
+    dims: int = typer.Option(2, help="2 or 6 (UR5 Reacher 2D or 6D)."),
+    cycle: float = typer.Option(0.04, help="Action cycle time [s]."),
+    control: str = typer.Option("velocity", help="velocity or position."),
+    runtime: str = typer.Option("concurrent", help="concurrent or sequential."),
+) -> None:
+    """Run one deterministic policy with one seed in real and in simulated time on the
+    simulated UR5; print how far apart fingertip paths, returns and latencies are."""
+    from reachlab.analysis.agreement import compare
+
+    try:
+        agreement = compare(
+            episodes, seed, policy, dims=dims, cycle_s=cycle, control=control, runtime=runtime
+        )
+    except ValueError as error:
+        typer.echo(f"reachlab measure agreement: {error}", err=True)
+        raise typer.Exit(code=2) from error
+    typer.echo(agreement.report())
 
 
 @app.command()

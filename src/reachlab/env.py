@@ -1,30 +1,39 @@
 """Gymnasium environments ``reachlab/UR5Reacher2D-v0`` and ``reachlab/UR5Reacher6D-v0``.
 
 The Gymnasium API over the task (:mod:`reachlab.task`) and a runtime
-(:mod:`reachlab.runtime.realtime`); how packets travel is the driver's business.
+(:mod:`reachlab.runtime.core`) on one of two clocks: real time through the robot
+driver (:mod:`reachlab.runtime.realtime`), or simulated time on the embedded
+simulated UR5 (:mod:`reachlab.runtime.simtime`). How packets travel is the
+runtime's and the driver's business.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 
-from reachlab.driver.process import DriverConfig, RobotDriver
-from reachlab.runtime.realtime import ConcurrentRuntime, RealTimeConfig, SequentialRuntime
+from reachlab.runtime.core import Runtime, RuntimeConfig
+from reachlab.runtime.link import LinkSpec
 from reachlab.task.actions import make_action_transform
 from reachlab.task.reacher import ReacherConfig, ReacherTask
 
 ROBOTS = ("sim", "host")
 RUNTIMES = ("concurrent", "sequential")
+CLOCKS = ("sim", "real")
 
 
 class UR5ReacherEnv(gym.Env):
     """UR5 Reacher: move the fingertip of a UR5 to random targets with joint commands.
 
-    Runs in real time against a robot: reachlab's simulated UR5 (started in its own
-    process and stopped with the environment) or a real controller at ``host``.
+    Runs on one of two clocks. ``clock="sim"`` (the default with the embedded
+    simulated UR5): the same controller model, task and delay and link models on a
+    deterministic discrete-event clock, many times faster than real time, with no
+    sockets. ``clock="real"``: in real time against a robot over TCP, either
+    reachlab's simulated UR5 (started in its own process and stopped with the
+    environment) or a real controller at ``host``.
 
     ## Action space
 
@@ -64,7 +73,12 @@ class UR5ReacherEnv(gym.Env):
 
     ## Arguments
 
-    ``dims`` (2 or 6), ``robot`` (``"sim"`` or ``"host"``), ``host``, ``realtime_port``,
+    ``dims`` (2 or 6), ``robot`` (``"sim"`` or ``"host"``), ``clock`` (``"sim"`` or
+    ``"real"``; default ``"sim"`` for the simulated UR5, ``"real"`` for a host),
+    ``link`` (a link model, ``wired``/``wifi``/``trace:FILE``: simulated time),
+    ``sim_time`` (a :class:`~reachlab.runtime.simtime.SimTimeConfig` with the modelled
+    latencies), ``reset_motion`` (``"movej"``, or ``"place"`` in simulated time),
+    ``host``, ``realtime_port``,
     ``dashboard_port``, ``cycle_s`` (0.04), ``control``, ``reward``, ``runtime``
     (``"concurrent"``: environment thread; ``"sequential"``: one command per step),
     ``action_delay`` and ``actuation_delay`` (delay specs such as
@@ -74,7 +88,10 @@ class UR5ReacherEnv(gym.Env):
     ## Info
 
     ``distance``, ``reward_terms``, ``achieved_cycle_s``, ``observation_age_s``,
-    ``overruns``, ``dropped_packets``, ``protective_stop``, ``controller_time_s``.
+    ``agent_time_s`` (from the previous step's return to this step's action: the
+    agent's computation; 0 at an episode's first step),
+    ``overruns``, ``dropped_packets``, ``protective_stop``, ``controller_time_s``
+    (times on the environment's clock: simulated seconds in simulated time).
 
     ## Version history
 
@@ -88,6 +105,10 @@ class UR5ReacherEnv(gym.Env):
         dims: int = 2,
         *,
         robot: str = "sim",
+        clock: str | None = None,
+        link: str = "wired",
+        sim_time: Any = None,
+        reset_motion: str = "movej",
         host: str = "127.0.0.1",
         realtime_port: int = 30003,
         dashboard_port: int = 29999,
@@ -104,6 +125,22 @@ class UR5ReacherEnv(gym.Env):
     ) -> None:
         if robot not in ROBOTS:
             raise ValueError(f"robot must be one of {ROBOTS}, got {robot!r}")
+        clock = clock if clock is not None else ("sim" if robot == "sim" else "real")
+        if clock not in CLOCKS:
+            raise ValueError(f"clock must be one of {CLOCKS}, got {clock!r}")
+        if clock == "sim" and robot != "sim":
+            raise ValueError(
+                "clock='sim' needs the embedded simulated UR5 (robot='sim'); "
+                f"a robot at a host runs in real time, got robot={robot!r}"
+            )
+        link = str(LinkSpec.parse(link))
+        if clock == "real" and LinkSpec.parse(link).kind != "wired":
+            raise ValueError(
+                f"link={link!r} is modelled in simulated time; in real time, put the "
+                "link proxy between driver and robot (reachlab link) instead"
+            )
+        if clock == "real" and sim_time is not None:
+            raise ValueError("sim_time configures simulated time; it needs clock='sim'")
         if runtime not in RUNTIMES:
             raise ValueError(f"runtime must be one of {RUNTIMES}, got {runtime!r}")
         if runtime == "sequential" and action_delay != "none":
@@ -127,17 +164,43 @@ class UR5ReacherEnv(gym.Env):
             np.asarray(self.task.observation_high, dtype=np.float32),
             dtype=np.float32,
         )
+        self.clock = clock
         self._trial_seed = seed
         self._simulator = None
-        self._driver: RobotDriver | None = None
-        self._runtime: ConcurrentRuntime | SequentialRuntime | None = None
+        self._driver: Any = None
+        self._runtime: Runtime | None = None
+        self._runtime_kind, self._action_delay = runtime, action_delay
+        self._reset_motion = reset_motion
+        RuntimeConfig(action_delay=action_delay, seed=seed, reset_motion=reset_motion)
+        if clock == "sim":
+            from reachlab.runtime.simtime import SimTimeConfig
+            from reachlab.sim.controller import ControllerConfig
+
+            if sim_time is None:
+                sim_time = SimTimeConfig()
+            elif not isinstance(sim_time, SimTimeConfig):
+                raise TypeError(f"sim_time must be a SimTimeConfig, got {sim_time!r}")
+            self._sim_time = dataclasses.replace(
+                sim_time, link=link, actuation_delay=actuation_delay,
+                timing_log_dir=timing_log_dir or sim_time.timing_log_dir,
+                # As in real time: the runtime holds the arm; the watchdog is the last resort.
+                watchdog_timeout_s=max(sim_time.watchdog_timeout_s, 3 * cycle_s),
+            )  # fmt: skip
+            self._controller_config = ControllerConfig(software_version=software_version)
+            self._build_runtime(seed)
+            self._steps = 0
+            return
+        if reset_motion != "movej":
+            raise ValueError("reset_motion='place' needs simulated time (clock='sim')")
+        from reachlab.driver.process import DriverConfig, RobotDriver
+
         try:
             if robot == "sim":
                 from reachlab.sim.controller import ControllerConfig
                 from reachlab.sim.launcher import SimulatorProcess
 
                 self._simulator = SimulatorProcess(
-                    ControllerConfig(software_version=software_version)
+                    ControllerConfig(software_version=software_version, seed=seed)
                 )
                 ports = self._simulator.start()
                 host, realtime_port, dashboard_port = ports.host, ports.realtime, ports.dashboard
@@ -154,18 +217,38 @@ class UR5ReacherEnv(gym.Env):
             )
             self._driver = RobotDriver(driver_config)
             self._driver.start()
-            self._build_runtime(runtime, action_delay, seed)
-            self._runtime_kind, self._action_delay = runtime, action_delay
+            self._build_runtime(seed)
         except BaseException:
             self.close()
             raise
         self._steps = 0
 
-    def _build_runtime(self, runtime: str, action_delay: str, seed: int) -> None:
-        assert self._driver is not None
-        config = RealTimeConfig(action_delay=action_delay, seed=seed)
-        cls = ConcurrentRuntime if runtime == "concurrent" else SequentialRuntime
-        self._runtime = cls(self._driver, self.task, self.transform, config)
+    def _build_runtime(self, seed: int) -> None:
+        config = RuntimeConfig(
+            action_delay=self._action_delay, seed=seed, reset_motion=self._reset_motion
+        )
+        concurrent = self._runtime_kind == "concurrent"
+        if self.clock == "sim":
+            from reachlab.runtime.simtime import make_simulated_runtime
+
+            self._runtime = make_simulated_runtime(
+                self.task, self.transform, config, concurrent=concurrent,
+                sim_config=dataclasses.replace(self._sim_time, seed=seed),
+                controller_config=dataclasses.replace(self._controller_config, seed=seed),
+            )  # fmt: skip
+        else:
+            from reachlab.runtime.realtime import make_runtime
+
+            assert self._driver is not None
+            self._runtime = make_runtime(
+                self._driver, self.task, self.transform, config, concurrent=concurrent
+            )
+
+    @property
+    def runtime(self) -> Runtime:
+        """The runtime in use (its ``port`` reaches the robot side)."""
+        assert self._runtime is not None, "the environment is closed"
+        return self._runtime
 
     # --- Gymnasium API ----------------------------------------------------------------
 
@@ -178,7 +261,7 @@ class UR5ReacherEnv(gym.Env):
             # A new trial seed: a new target stream (and action-delay stream).
             self._trial_seed = seed
             self._runtime.close()
-            self._build_runtime(self._runtime_kind, self._action_delay, seed)
+            self._build_runtime(seed)
         observation, info = self._runtime.reset()
         self._steps = 0
         return observation.astype(np.float32), info

@@ -883,6 +883,34 @@ def test_temperatures_rise_slowly_under_gravity_load():
     assert temps[-1, 1] - temps[0, 1] > 10 * (temps[-1, 5] - temps[0, 5])
 
 
+def test_temperatures_follow_the_first_order_model_at_constant_current():
+    # Holding still, the current is constant, and integrating over thermal intervals is
+    # the exact solution of the per-cycle first-order model, across interval ends too.
+    c = Controller(ControllerConfig(current_noise_a=0.0))
+    config = c.config
+    assert c._heat_interval_cycles == 125
+    trace = run(c, 3 * 125 + 7)
+    i2 = trace["i_actual"][0] ** 2
+    assert np.abs(trace["i_actual"] - trace["i_actual"][0]).max() < 1e-6
+    idle = config.ambient_temperature_c + config.idle_temperature_rise_c
+    steady = idle + config.thermal_rise_c_per_a2 * i2
+    decay = np.exp(-trace["time"] / config.thermal_time_constant_s)[:, None]
+    expected = steady + (idle - steady) * decay
+    np.testing.assert_allclose(trace["motor_temperatures"], expected, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("arm", ARMS)
+def test_thermal_intervals_match_per_cycle_integration_while_moving(arm):
+    # One-cycle intervals are the per-cycle model; 1 s intervals differ from it by
+    # about interval / time constant of the temperature change, far below a degree.
+    per_cycle = Controller(ControllerConfig(arm=arm, thermal_update_interval_s=1e-3))
+    assert per_cycle._heat_interval_cycles == 1
+    traces = [_mixed_motion(c, Trace()) for c in (Controller(ControllerConfig(arm=arm)), per_cycle)]
+    by_interval, by_cycle = (t["motor_temperatures"] for t in traces)
+    assert np.ptp(by_cycle[:, 1]) > 1e-4  # the motion heats the shoulder measurably
+    np.testing.assert_allclose(by_interval, by_cycle, rtol=0, atol=1e-5)
+
+
 # ========================================================================== e-Series
 
 
@@ -932,6 +960,7 @@ def test_cb3_software_version_picks_layout():
         ({"initial_q": (0.0,) * 5}, ["initial_q"]),
         ({"initial_q": (0.0, 0.0, math.nan, 0.0, 0.0, 0.0)}, ["initial_q"]),
         ({"torque_constants_nm_per_a": (10.0,) * 7}, ["torque_constants_nm_per_a"]),
+        ({"thermal_update_interval_s": 0.0}, ["thermal_update_interval_s"]),
     ],
 )
 def test_config_validation_names_the_bad_field(kwargs, names):
@@ -994,3 +1023,143 @@ def test_same_config_and_scripts_give_identical_packets():
     assert len(set(first)) == 500
     other = _scripted_session(ControllerConfig(seed=8))
     assert other != first  # only the current noise differs
+
+
+def _session_reading(config: ControllerConfig, read) -> dict[int, bytes]:
+    """A session crossing thermal intervals and a noise block: a movej, a streamed
+    speedj, a place_arm, a servoj jump into a protective stop. ``read(k)`` says whether
+    to build the packet after cycle k; returns those packets by cycle index."""
+    c = Controller(config)
+    placed = Q0 + np.array([0.2, -0.3, 0.4, 0.1, -0.2, 0.3])
+    jump = placed + np.array([0.0, 0.5, 0.0, 0.0, 0.0, 0.0])
+    packets = {}
+    for k in range(1300):
+        if k == 3:
+            c.receive_script(urscript.movej(Q0 + 0.3, 2.0, 1.0), c.time_s)
+        elif 400 <= k < 600:
+            c.receive_script(urscript.speedj(QD * math.sin(k / 40), 2.0, c.cycle_s), c.time_s)
+        elif k == 700:
+            c.place_arm(placed)
+        elif k >= 900:
+            c.receive_script(urscript.servoj(jump), c.time_s)
+        if read(c.cycle_index):
+            packets[c.cycle_index] = c.packet()
+        c.step()
+    packets[c.cycle_index] = c.packet()
+    assert c.stats.protective_stops == 1
+    return packets
+
+
+@pytest.mark.parametrize("arm", ARMS)
+def test_packet_of_a_cycle_does_not_depend_on_earlier_packets(arm):
+    config = ControllerConfig(arm=arm, seed=11)
+    interval = round(1.0 / config.cycle_s)
+    edges = {0, 1, interval - 1, interval, interval + 1, 2 * interval, 699, 700, 701}
+    edges |= {Controller.NOISE_BLOCK_CYCLES + d for d in (-1, 0, 1)}
+    every = _session_reading(config, lambda k: True)
+    few = _session_reading(config, lambda k: k in edges)
+    some = _session_reading(config, lambda k: k % 7 == 3 or k in edges)
+    assert set(every) == set(range(1301))
+    for k in few:
+        assert few[k] == every[k], k
+    for k in some:
+        assert some[k] == every[k], k
+    assert len(set(every.values())) == len(every)  # the packets change every cycle
+
+
+@pytest.mark.parametrize("arm", ARMS)
+def test_place_arm_puts_the_arm_at_rest_and_holds_it_still(arm):
+    c = Controller(ControllerConfig(arm=arm, current_noise_a=0.0))
+    k = np.asarray(c.config.torque_constants_nm_per_a)
+    c.receive_script(urscript.movej(Q0 + 0.5, 2.0, 1.0), 0.0)
+    run(c, 100)
+    assert c.program_state().state == "PLAYING"
+    c.receive_script(urscript.speedj(QD, 2.0, 1.0), c.time_s)  # pending: due next cycle
+    q = Q0 + np.array([0.3, -0.6, 0.9, -0.4, 0.5, -1.0])
+    time_s = c.time_s
+    c.place_arm(q)
+    # The packet of this boundary already describes the placed arm, at rest.
+    r = unpack(c.packet())
+    assert r["time"] == pytest.approx(time_s)
+    for name in ("q_actual", "q_target"):
+        np.testing.assert_array_equal(r[name], q)
+    for name in ("qd_actual", "qd_target", "qdd_target", "tcp_speed_actual"):
+        np.testing.assert_array_equal(r[name], 0.0)
+    np.testing.assert_allclose(
+        kinematics.pose_to_transform(r["tool_vector_actual"]),
+        kinematics.forward_transform(q, c.spec.dh), rtol=0, atol=1e-9,
+    )  # fmt: skip
+    np.testing.assert_allclose(
+        r["m_target"], _inverse_dynamics(c.spec, q, np.zeros(6), np.zeros(6)), atol=1e-9
+    )
+    # Settled currents: the servo carries the static torque, the current loop has settled.
+    np.testing.assert_allclose(r["i_control"] * k, r["m_target"], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(r["i_actual"], r["i_control"])
+    np.testing.assert_array_equal(r["i_target"], r["i_control"])
+    assert r["program_state"] == 1.0
+    assert c.program_state().state == "STOPPED"
+    # The next cycles hold it still, without a transient, and the pending speedj is gone.
+    trace = run(c, round(1.0 / c.cycle_s))
+    assert np.abs(trace["q_actual"] - q).max() < 1e-8
+    assert np.abs(trace["qd_actual"]).max() < 1e-8
+    np.testing.assert_array_equal(trace["q_target"], np.broadcast_to(q, (len(trace), 6)))
+    np.testing.assert_array_equal(trace["program_state"], 1.0)
+    np.testing.assert_array_equal(trace["safety_mode"], 1.0)
+    assert np.abs(trace["i_actual"] - trace["i_control"]).max() < 1e-6
+    # Programs run from there as usual.
+    c.receive_script(urscript.speedj(QD, 2.0, 0.5), c.time_s)
+    moved = run(c, round(0.6 / c.cycle_s))
+    assert np.max(np.abs(moved["qd_target"][:, 5])) == pytest.approx(0.6)
+    assert np.abs(moved["q_actual"][-1] - q).max() > 0.1
+
+
+def test_place_arm_is_deterministic():
+    packets = []
+    for _ in range(2):
+        c = Controller(ControllerConfig(seed=5))
+        c.receive_script(urscript.speedj(QD, 2.0, 1.0), 0.0)
+        run(c, 60)
+        c.place_arm(Q0 - 0.2)
+        trace = run(c, 50)
+        packets.append([r.tobytes() for r in trace.records])
+    assert packets[0] == packets[1]
+
+
+@pytest.mark.parametrize(
+    ("q", "words"),
+    [
+        ([0.0] * 5, ["6 joint positions", "(5,)"]),
+        ([[0.0] * 6], ["6 joint positions", "(1, 6)"]),
+        (["a"] * 6, ["6 joint positions"]),
+        ([0.0, 0.0, math.nan, 0.0, 0.0, 0.0], ["finite"]),
+        ([0.0, 0.0, 0.0, -math.inf, 0.0, 0.0], ["finite"]),
+        ([0.0, 0.0, 0.0, 0.0, 6.3, 0.0], ["joint 4", "6.3", "range"]),
+        ([-6.3, 0.0, 0.0, 0.0, 0.0, 0.0], ["joint 0", "range"]),
+    ],
+)
+def test_place_arm_rejects_bad_positions(q, words):
+    c = Controller()
+    c.step()
+    before = c.packet()
+    with pytest.raises(ValueError) as info:
+        c.place_arm(q)
+    for word in words:
+        assert word in str(info.value)
+    assert c.packet() == before  # nothing changed
+
+
+def test_place_arm_is_refused_while_protectively_stopped_or_not_running():
+    c = Controller()
+    c.protective_stop("test")
+    with pytest.raises(RuntimeError, match="PROTECTIVE_STOP"):
+        c.place_arm(Q0)
+    c = Controller()
+    c.power_off()
+    with pytest.raises(RuntimeError, match="POWER_OFF"):
+        c.place_arm(Q0)
+    c.power_on()
+    with pytest.raises(RuntimeError, match="IDLE"):
+        c.place_arm(Q0)
+    c.brake_release()
+    c.place_arm(Q0 + 0.1)
+    np.testing.assert_array_equal(unpack(c.packet())["q_actual"], Q0 + 0.1)

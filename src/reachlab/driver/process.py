@@ -52,7 +52,7 @@ from reachlab.driver.buffers import (
     StatusBlock,
     WakeChannel,
 )
-from reachlab.driver.timing import TimingLogWriter
+from reachlab.driver.timing import TimingLogWriter, fresh_log_directory
 from reachlab.runtime.delays import DelaySpec, derive_seed
 from reachlab.ur import protocol, urscript
 from reachlab.ur.dashboard import DashboardClient, DashboardError
@@ -351,7 +351,7 @@ class _Driver:
         )
         self.log = (
             TimingLogWriter(
-                _fresh_directory(Path(config.timing_log_dir), config.name),
+                fresh_log_directory(Path(config.timing_log_dir), config.name),
                 run_name=config.name,
                 metadata={
                     "host": config.host,
@@ -676,15 +676,6 @@ class _Driver:
                     self.last_error = "protective stop unlock refused (within 5 s of the stop)"
         except DashboardError as error:
             self.last_error = f"dashboard: {error}"
-
-
-def _fresh_directory(parent: Path, name: str) -> Path:
-    """``parent/name``, or ``parent/name-2``, ... if a run already logged there."""
-    candidate, index = parent / name, 1
-    while candidate.exists():
-        index += 1
-        candidate = parent / f"{name}-{index}"
-    return candidate
 
 
 def _nominal_cycle(samples: list[float]) -> float:

@@ -354,6 +354,15 @@ class TimingLogWriter:
         self.close()
 
 
+def fresh_log_directory(parent: Path, name: str) -> Path:
+    """``parent/name``, or ``parent/name-2``, ... if a run already logged there."""
+    candidate, index = parent / name, 1
+    while candidate.exists():
+        index += 1
+        candidate = parent / f"{name}-{index}"
+    return candidate
+
+
 def _write_atomically(path: Path, text: str) -> None:
     temporary = path.with_name(path.name + ".tmp")
     temporary.write_text(text + "\n", encoding="utf-8")

@@ -19,6 +19,13 @@ One cycle (:meth:`step`), from boundary ``k`` to ``k + 1``:
 4. safety checks on the state at boundary ``k + 1`` (protective stops);
 5. the packet state describes the cycle just finished (controller ``time`` is the
    boundary ``k + 1``).
+
+Only what integrates over time is advanced every cycle: the physics, the targets, the
+lagged motor currents and the heat they deposit. Everything else a packet reports
+(target and measured currents, robot current, temperatures, kinematics) is a function
+of that state and is computed when a packet is filled, so a caller that steps without
+reading packets (the simulated-time runtime) pays only for the cycle, and the packets
+it does read are the same, bit for bit, as if it had read every one.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ from enum import Enum
 
 import mujoco
 import numpy as np
+from numpy.typing import ArrayLike
 
 from reachlab.config import require_positive
 from reachlab.sim import model as arm_model
@@ -85,13 +93,21 @@ class ControllerConfig:
     current_lag_s: float = 0.002
     """Time constant of the current loop seen in ``i_actual`` (a modelling choice)."""
     current_noise_a: float = 0.01
-    """Standard deviation of the measured current ``i_actual`` (seeded)."""
+    """Standard deviation of the measured current ``i_actual`` (seeded: a cycle's noise
+    depends only on ``seed`` and the cycle index)."""
     winding_resistance_ohm: float = 0.5
     """Per motor, for copper losses in temperatures and robot current."""
     ambient_temperature_c: float = 25.0
     idle_temperature_rise_c: float = 8.0
     thermal_rise_c_per_a2: float = 0.2
     thermal_time_constant_s: float = 600.0
+    thermal_update_interval_s: float = 1.0
+    """Motor temperatures integrate over intervals of this length (rounded to whole
+    cycles, at least one): each interval the windings follow the exact first-order
+    response to the interval's mean ``i_actual²`` (sampled at the cycle boundaries), and
+    a packet within an interval reports that response to the mean so far. With the
+    600 s time constant this is the per-cycle model to within interval / time constant
+    of a current change, and it equals it exactly while the current is constant."""
     supply_voltage_v: float = 48.0
     idle_robot_current_a: float = 0.45
     cable_resistance_ohm: float = 0.1
@@ -117,7 +133,7 @@ class ControllerConfig:
             "protective_stop_deceleration_rad_s2", "deviation_limit_rad",
             "setpoint_acceleration_limit_rad_s2",
             "servo_bandwidth_hz", "current_lag_s", "thermal_time_constant_s",
-            "supply_voltage_v",
+            "thermal_update_interval_s", "supply_voltage_v",
         )  # fmt: skip
         if self.current_noise_a < 0:
             raise ValueError(
@@ -176,7 +192,7 @@ class ControllerMessage:
     column: int = 0
 
 
-@dataclass
+@dataclass(slots=True)
 class _Program:
     name: str
     commands: tuple[urscript.Command, ...]
@@ -184,7 +200,7 @@ class _Program:
     arrival_s: float
 
 
-@dataclass
+@dataclass(slots=True)
 class _Running:
     program: _Program
     index: int = 0
@@ -207,7 +223,8 @@ class Controller:
 
     MAX_PENDING_PROGRAMS = 64
     MAX_MESSAGES = 1000
-
+    NOISE_BLOCK_CYCLES = 1024
+    """Cycles of current-measurement noise drawn at once."""
     def __init__(self, config: ControllerConfig | None = None) -> None:
         self.config = config = config or ControllerConfig()
         self.spec = arm_model.get_arm_spec(config.arm)
@@ -234,24 +251,66 @@ class Controller:
         self._viscous = np.asarray(self.spec.damping, dtype=np.float64)
         self._coulomb = np.asarray(self.spec.frictionloss, dtype=np.float64)
         self._torque_constants = np.asarray(config.torque_constants_nm_per_a, dtype=np.float64)
-        self._rng = np.random.default_rng(np.random.SeedSequence(config.seed))
 
-        self.data.qpos[:] = q0
-        mujoco.mj_forward(self.model, self.data)
+        # Views into MuJoCo's arrays, looked up once (each attribute access builds a new
+        # numpy view). They stay valid: an MjData never reallocates its arrays.
+        self._qpos, self._qvel = self.data.qpos, self.data.qvel
+        self._act, self._ctrl = self.data.act, self.data.ctrl
+        self._actuator_force = self.data.actuator_force
+        self._id_qpos, self._id_qvel = self._id_data.qpos, self._id_data.qvel
+        self._id_qacc = self._id_data.qacc
+        self._inverse_torque = self._id_data.qfrc_inverse  # m_target, until the next cycle
+
+        # Joint control constants (see _drive_physics), per joint.
+        self._inv_kp = 1.0 / self._kp
+        self._act_qd_gain = (self._viscous + self._kv) / self._kp
+        self._act_coulomb_gain = self._coulomb / self._kp
+        self._inv_cycle_s = 1.0 / self.cycle_s
+        self._servo_speed_term = np.zeros(6)  # S(qd_t) of _set_servo, for the speed...
+        self._servo_speed_key = b""  # ...whose bytes these are (none yet)
+        self._scratch = np.empty(6)  # a per-cycle temporary, never handed out
+
+        # Safety fast path (see _check_safety): the values checked, side by side, and
+        # open bounds equivalent to the limits' closed ones (x <= L iff x < nextafter(L)).
+        speed = self._speed_limits
+        accel = np.full(6, config.setpoint_acceleration_limit_rad_s2)
+        torque_unsaturated = self._torque_limits * (1 - 1e-9)
+        self._safety_values = np.empty(30)  # qdd_target, qd, qd_target, q, joint torque
+        self._safety_high = np.concatenate(
+            (np.nextafter(accel, np.inf), np.nextafter(speed, np.inf),
+             np.nextafter(speed, np.inf), np.nextafter(self._q_max, np.inf),
+             torque_unsaturated)
+        )  # fmt: skip
+        self._safety_low = np.concatenate(
+            (np.nextafter(-accel, -np.inf), np.nextafter(-speed, -np.inf),
+             np.nextafter(-speed, -np.inf), np.nextafter(self._q_min, -np.inf),
+             -torque_unsaturated)
+        )  # fmt: skip
+        self._safety_ok = np.empty(60, dtype=bool)
+        self._safety_below, self._safety_above = self._safety_ok[:30], self._safety_ok[30:]
+
+        # Motor currents (see "motor currents and heat" below).
+        self._heat_interval_cycles = max(
+            1, round(config.thermal_update_interval_s / self.cycle_s)
+        )
+        self._lag_gain = 1.0 - math.exp(-self.cycle_s / config.current_lag_s)
+        self._heat_cycles = 0  # cycles into the current thermal interval
+        self._lagged = np.zeros(6)  # i_actual * k: the joint torque through the lag
+        self._lagged_squares = np.zeros(6)  # sum of its squares over the interval
+        self._lag_step = np.empty(6)  # a per-cycle temporary, never handed out
+        self._idle_temperature_c = config.ambient_temperature_c + config.idle_temperature_rise_c
+        self._interval_temperatures = np.full(6, self._idle_temperature_c)
+        self._rise_per_torque2 = config.thermal_rise_c_per_a2 / self._torque_constants**2
+        # Measurement noise is a pure function of (seed, cycle index): blocks of cycles
+        # drawn from one Philox stream jumped by the block number (independent streams),
+        # so packets do not depend on which earlier packets were read.
+        self._noise_source = np.random.Philox(np.random.SeedSequence(config.seed))
+        self._noise_block_index = -1
+        self._noise_block = np.zeros((self.NOISE_BLOCK_CYCLES, 6))
 
         self.cycle_index = 0
-        self.target = TargetState(q0.copy())
-        self.m_target = np.zeros(6)
-        self.i_target = np.zeros(6)
-        self.i_control = np.zeros(6)
-        self.i_actual = np.zeros(6)
+        self._braked = False
         self.joint_torque = np.zeros(6)
-        self.motor_temperatures = np.full(
-            6, config.ambient_temperature_c + config.idle_temperature_rise_c
-        )
-        self.robot_current_a = config.idle_robot_current_a
-        self._update_feedforward()  # hold the home pose against gravity from cycle 0
-        self._settle_currents()
 
         self.robot_mode = RobotMode.RUNNING
         self.safety_mode = SafetyMode.NORMAL
@@ -271,6 +330,7 @@ class Controller:
         self._jac_com = np.zeros((3, 6))
         self._total_mass = float(self.model.body_subtreemass[0])
         self._gravity_reaction = np.array([0.0, 0.0, GRAVITY])
+        self._settle_at(q0)  # hold the home pose against gravity from cycle 0
 
     # --- time ---------------------------------------------------------------------
 
@@ -353,36 +413,38 @@ class Controller:
 
     def step(self) -> None:
         """Advance the controller and the physics by one control cycle."""
-        self._start_due_program()
+        if self._pending:
+            self._start_due_program()
         if self.robot_mode is RobotMode.RUNNING:
             start = self.target.q.copy()
             self._advance_targets()
             self._update_feedforward()
             self._drive_physics(start)
-            self.joint_torque = self.data.actuator_force.copy()
+            self.joint_torque = self._actuator_force.copy()
             self._check_safety()
         else:
             self._hold_braked()
-        self._update_currents_and_heat()
+        self._integrate_currents()
         self.cycle_index += 1
         self.stats.cycles += 1
 
     def _advance_targets(self) -> None:
-        target = self.target
+        target, cycle_s = self.target, self.cycle_s
         running = self._running
         while running is not None:
-            if running.motion is None:
+            motion = running.motion
+            if motion is None:
                 if running.index >= len(running.program.commands):
                     self._running = running = None
                     self._end_program()
                     break
-                running.motion = motion_for(running.program.commands[running.index])
-                running.motion.start(target, self.cycle_s)
-                if running.motion.returned:  # e.g. speedj already at speed without t
+                motion = running.motion = motion_for(running.program.commands[running.index])
+                motion.start(target, cycle_s)
+                if motion.returned:  # e.g. speedj already at speed without t
                     running.motion = None
                     running.index += 1
                     continue
-            if running.motion.step(target, self.cycle_s):
+            if motion.step(target, cycle_s):
                 running.motion = None
                 running.index += 1
             return
@@ -400,32 +462,62 @@ class Controller:
             self._idle_motion = Hold()
 
     def _update_feedforward(self) -> None:
-        """m_target = inverse dynamics of the target motion; plus friction compensation."""
-        d = self._id_data
-        d.qpos[:] = self.target.q
-        d.qvel[:] = self.target.qd
-        d.qacc[:] = self.target.qdd
-        mujoco.mj_inverse(self._id_model, d)
-        self.m_target = d.qfrc_inverse.copy()
-        self._feedforward = self.m_target + self._friction(self.target.qd)
+        """m_target = inverse dynamics of the target motion (left in the inverse-dynamics
+        data, with the target's kinematics, for the packet); the feed-forward torque
+        tau_ff = m_target + friction compensation (:meth:`_feedforward_torque`)."""
+        target = self.target
+        self._id_qpos[:] = target.q
+        self._id_qvel[:] = target.qd
+        self._id_qacc[:] = target.qdd
+        mujoco.mj_inverse(self._id_model, self._id_data)
+        self._braked = False
+
+    def _feedforward_torque(self) -> np.ndarray:
+        """tau_ff = m_target + friction compensation of the target speed (zero if braked)."""
+        if self._braked:
+            return np.zeros(6)
+        return self._inverse_torque + self._friction(self.target.qd)
 
     def _friction(self, qd: np.ndarray) -> np.ndarray:
         # Smooth sign for Coulomb friction, so standing still asks for no torque.
         return self._viscous * qd + self._coulomb * np.tanh(qd / 0.01)
 
     def _drive_physics(self, q_start: np.ndarray) -> None:
-        """Run the physics through the cycle under the joint servos.
+        """Run the physics through the cycle under the joint servos."""
+        self._set_servo(q_start)
+        mujoco.mj_step(self.model, self.data, nstep=self._substeps)
+
+    def _set_servo(self, q_start: np.ndarray) -> None:
+        """Set the joint servos for the cycle from ``q_start`` to the current target.
 
         The servo set-point (the actuators' activation) sweeps linearly from the
         cycle's start target to its end target while MuJoCo steps, offset so the
         servo force is tau_ff + kp (q_target - q) + kv (qd_target - qd):
         force = kp (act - q) - kv qd with act = q_target + (tau_ff + kv qd_target) / kp.
+
+        With tau_ff = m_target + viscous qd_t + coulomb tanh(qd_t / 0.01) written out,
+        the start set-point is q_start + m_target / kp + S(qd_t), with the speed term
+        S(qd_t) = ((viscous + kv) qd_t + coulomb tanh(qd_t / 0.01)) / kp: the same force
+        in fewer numpy calls, each writing into MuJoCo's arrays or a buffer (this runs
+        every cycle). S is recomputed only when the target speed changes (its bytes
+        differ), which saves five calls in every cycle that holds or coasts.
         """
         target = self.target
-        offset = (self._feedforward + self._kv * target.qd) / self._kp
-        self.data.act[:] = q_start + offset
-        self.data.ctrl[:] = (target.q - q_start) / self.cycle_s
-        mujoco.mj_step(self.model, self.data, nstep=self._substeps)
+        act, speed_term = self._act, self._servo_speed_term
+        qd_bytes = target.qd.tobytes()
+        if qd_bytes != self._servo_speed_key:
+            scratch = self._scratch
+            np.multiply(target.qd, self._act_qd_gain, out=speed_term)
+            np.divide(target.qd, 0.01, out=scratch)
+            np.tanh(scratch, out=scratch)
+            scratch *= self._act_coulomb_gain
+            speed_term += scratch
+            self._servo_speed_key = qd_bytes
+        np.multiply(self._inverse_torque, self._inv_kp, out=act)
+        act += q_start
+        act += speed_term
+        np.subtract(target.q, q_start, out=self._ctrl)
+        self._ctrl *= self._inv_cycle_s
 
     def _servo_gains(self, q: np.ndarray) -> arm_model.JointServoGains:
         """Critically damped joint servos at ``servo_bandwidth_hz``, scaled by each
@@ -458,9 +550,23 @@ class Controller:
     def _check_safety(self) -> None:
         if self.safety_mode is not SafetyMode.NORMAL:
             return
+        # Fast path, every cycle, in four numpy calls: every limit as an open interval
+        # around the values side by side, and the joint torques strictly below
+        # saturation (so the deviation test cannot apply). Passing it implies passing
+        # the full test below; anything else (a limit reached, a torque saturated, a NaN)
+        # takes the full test, which decides.
+        target, values = self.target, self._safety_values
+        np.concatenate(
+            (target.qdd, self._qvel, target.qd, self._qpos, self.joint_torque), out=values
+        )
+        np.less(values, self._safety_high, out=self._safety_below)
+        np.greater(values, self._safety_low, out=self._safety_above)
+        if np.count_nonzero(self._safety_ok) == 60:  # all 30 values within both bounds
+            return
+        self._check_safety_fully()
+
+    def _check_safety_fully(self) -> None:
         q, qd, target = self.data.qpos, self.data.qvel, self.target
-        # Fast path, every cycle: one combined test of every limit (a few µs); the
-        # reason is worked out only when something is violated.
         speed = np.maximum(np.abs(qd), np.abs(target.qd))
         within = (
             (np.abs(target.qdd) <= self.config.setpoint_acceleration_limit_rad_s2)
@@ -528,44 +634,109 @@ class Controller:
         mujoco.mj_forward(self.model, self.data)
         self.target = TargetState(self.data.qpos.copy())
         self.joint_torque = np.zeros(6)
-        self.m_target = np.zeros(6)
-        self._feedforward = np.zeros(6)
+        self._braked = True  # m_target and the feed-forward are zero
 
     # --- motor currents and heat ---------------------------------------------------
+    #
+    # The model: i_actual is i_control (the joint torque over the torque constant)
+    # through the current loop's first-order lag, sampled at the cycle boundaries,
+    #     y[n] = y[n-1] + (1 - decay) * (tau[n] - y[n-1]),   decay = exp(-cycle / lag),
+    # and the windings heat with i_actual² (see ControllerConfig.thermal_update_interval_s).
+    # Per cycle only the lag and the sum of its squares advance (five small numpy calls);
+    # everything reported is computed from them when a packet is filled. The currents
+    # are kept as torques (i_actual * k) until reported.
 
-    def _update_currents_and_heat(self) -> None:
-        config = self.config
-        k = self._torque_constants
-        self.i_target = self._feedforward / k
-        self.i_control = self.joint_torque / k
-        blend = 1.0 - math.exp(-self.cycle_s / config.current_lag_s)
-        self.i_actual = self.i_actual + blend * (self.i_control - self.i_actual)
-        if config.current_noise_a:
-            measured = self.i_actual + self._rng.normal(0.0, config.current_noise_a, 6)
-        else:
-            measured = self.i_actual
-        self.i_measured = measured
-        copper_w = config.winding_resistance_ohm * self.i_actual**2
-        mechanical_w = np.abs(self.joint_torque * self.data.qvel)
-        self.robot_current_a = config.idle_robot_current_a + float(
-            np.sum(copper_w + mechanical_w) / config.supply_voltage_v
-        )
-        steady = (
-            config.ambient_temperature_c
-            + config.idle_temperature_rise_c
-            + config.thermal_rise_c_per_a2 * self.i_actual**2
-        )
-        cool = 1.0 - math.exp(-self.cycle_s / config.thermal_time_constant_s)
-        self.motor_temperatures = self.motor_temperatures + cool * (
-            steady - self.motor_temperatures
-        )
+    def _integrate_currents(self) -> None:
+        lagged, delta = self._lagged, self._lag_step
+        np.subtract(self.joint_torque, lagged, out=delta)
+        delta *= self._lag_gain
+        lagged += delta
+        np.multiply(lagged, lagged, out=delta)
+        self._lagged_squares += delta
+        self._heat_cycles += 1
+        if self._heat_cycles == self._heat_interval_cycles:
+            self._interval_temperatures = self._temperatures()
+            self._lagged_squares[:] = 0.0
+            self._heat_cycles = 0
+
+    def _temperatures(self) -> np.ndarray:
+        """Winding temperatures at the latest boundary: from the start of the thermal
+        interval, the exact first-order response to the interval's mean i_actual² so far."""
+        cycles = self._heat_cycles
+        if cycles == 0:
+            return self._interval_temperatures.copy()
+        # steady = ambient + idle rise + rise per A² * mean i_actual²
+        steady = self._lagged_squares * (self._rise_per_torque2 / cycles)
+        steady += self._idle_temperature_c
+        decay = math.exp(-cycles * self.cycle_s / self.config.thermal_time_constant_s)
+        return steady + decay * (self._interval_temperatures - steady)
 
     def _settle_currents(self) -> None:
-        self.joint_torque = np.clip(self._feedforward, -self._torque_limits, self._torque_limits)
-        self.i_target = self._feedforward / self._torque_constants
-        self.i_control = self.joint_torque / self._torque_constants
-        self.i_actual = self.i_control.copy()
-        self.i_measured = self.i_actual.copy()
+        """At rest: the joints carry the feed-forward, and the current loop has settled
+        (the heat of the interval so far is kept)."""
+        self.joint_torque = np.clip(
+            self._feedforward_torque(), -self._torque_limits, self._torque_limits
+        )
+        self._lagged[:] = self.joint_torque
+
+    def _noise(self, cycle: int) -> np.ndarray:
+        """The current-measurement noise (A) at boundary ``cycle``: a pure function of
+        the seed and the cycle."""
+        block, row = divmod(cycle, self.NOISE_BLOCK_CYCLES)
+        if block != self._noise_block_index:
+            # jumped(n): as if 2**128 * n numbers had been drawn, so blocks never overlap.
+            generator = np.random.Generator(self._noise_source.jumped(block))
+            self._noise_block = generator.standard_normal((self.NOISE_BLOCK_CYCLES, 6))
+            self._noise_block *= self.config.current_noise_a
+            self._noise_block_index = block
+        return self._noise_block[row]
+
+    @property
+    def m_target(self) -> np.ndarray:
+        """Inverse dynamics torque of the target motion (N·m; zero while braked)."""
+        return np.zeros(6) if self._braked else self._inverse_torque.copy()
+
+    @property
+    def i_target(self) -> np.ndarray:
+        """Target currents: the feed-forward torque over the torque constants (A)."""
+        return self._feedforward_torque() / self._torque_constants
+
+    @property
+    def i_control(self) -> np.ndarray:
+        """Control currents: the joint torque the physics applied in the cycle (A)."""
+        return self.joint_torque / self._torque_constants
+
+    @property
+    def i_actual(self) -> np.ndarray:
+        """The motor currents: i_control through the current loop's lag (A, noise-free)."""
+        return self._lagged / self._torque_constants
+
+    @property
+    def i_measured(self) -> np.ndarray:
+        """``i_actual`` as measured, with the seeded noise (what packets report)."""
+        return self._measured(self.i_actual)
+
+    def _measured(self, i_actual: np.ndarray) -> np.ndarray:
+        if not self.config.current_noise_a:
+            return i_actual
+        return i_actual + self._noise(self.cycle_index)
+
+    @property
+    def motor_temperatures(self) -> np.ndarray:
+        """Winding temperatures (°C) at the latest boundary."""
+        return self._temperatures()
+
+    @property
+    def robot_current_a(self) -> float:
+        """Supply current (A) at the latest boundary."""
+        return self._robot_current_a(self.i_actual)
+
+    def _robot_current_a(self, i_actual: np.ndarray) -> float:
+        """Idle draw plus copper losses and mechanical power over the supply voltage."""
+        config = self.config
+        copper_w = config.winding_resistance_ohm * float(np.dot(i_actual, i_actual))
+        mechanical_w = float(np.abs(self.joint_torque * self._qvel).sum())
+        return config.idle_robot_current_a + (copper_w + mechanical_w) / config.supply_voltage_v
 
     # --- messages -------------------------------------------------------------------
 
@@ -612,6 +783,63 @@ class Controller:
             self.robot_mode = RobotMode.RUNNING
             self.target = TargetState(self.data.qpos.copy())
             self._idle_motion = Hold()
+
+    # --- simulation only --------------------------------------------------------------
+
+    def place_arm(self, q: ArrayLike) -> None:
+        """Put the arm at rest at joint positions ``q`` at once (no real robot can do this).
+
+        Aborts the running program and drops pending ones; the target becomes ``q`` at
+        rest with the idle controller holding it, and the physics, the feed-forward and
+        the motor currents are settled as at construction, so the next cycles hold the
+        arm still without a transient. Controller time, temperatures and the noise
+        sequence go on. Raises ValueError for anything but 6 finite values within the
+        joint ranges, and RuntimeError while protectively stopped or not RUNNING.
+        """
+        if self.safety_mode is not SafetyMode.NORMAL:
+            raise RuntimeError(
+                f"cannot place the arm: safety mode is {self.safety_mode.name} "
+                "(unlock the protective stop first)"
+            )
+        if self.robot_mode is not RobotMode.RUNNING:
+            raise RuntimeError(
+                f"cannot place the arm: robot mode is {self.robot_mode.name}, not RUNNING"
+            )
+        try:
+            q_new = np.array(q, dtype=np.float64)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"place_arm needs 6 joint positions, got {q!r}") from error
+        if q_new.shape != (6,):
+            raise ValueError(f"place_arm needs 6 joint positions, got shape {q_new.shape}")
+        if not np.all(np.isfinite(q_new)):
+            raise ValueError(f"place_arm needs finite joint positions, got {q_new.tolist()}")
+        outside = np.flatnonzero((q_new < self._q_min) | (q_new > self._q_max))
+        if outside.size:
+            joint = int(outside[0])
+            raise ValueError(
+                f"place_arm: joint {joint} position {q_new[joint]} rad is outside its range "
+                f"[{self._q_min[joint]}, {self._q_max[joint]}]"
+            )
+        self._running = None
+        self._pending.clear()
+        self._idle_motion = Hold()
+        self._settle_at(q_new)
+
+    def _settle_at(self, q: np.ndarray) -> None:
+        """The arm at rest at ``q``, held by the servos, its currents settled."""
+        data = self.data
+        self.target = TargetState(q.copy())
+        data.qpos[:] = q
+        data.qvel[:] = 0.0
+        data.qacc[:] = 0.0
+        data.qacc_warmstart[:] = 0.0
+        self._update_feedforward()
+        # The servos as the next cycle will set them (a set-point at rest, no sweep), so
+        # the forward pass's actuator force is the settled joint torque.
+        self._set_servo(q)
+        mujoco.mj_forward(self.model, data)
+        self._settle_currents()
+        self._record_cycle = -1  # the state changed within the cycle: a fresh packet
 
     def software_version(self) -> str:
         """Full dotted version, as the dashboard's PolyscopeVersion reports it."""
@@ -672,11 +900,14 @@ class Controller:
         record["q_target"] = target.q
         record["qd_target"] = target.qd
         record["qdd_target"] = target.qdd
+        # The current model's quantities, each computed once.
+        i_actual = self.i_actual
+        robot_current_a = self._robot_current_a(i_actual)
         record["i_target"] = self.i_target
-        record["m_target"] = self.m_target
+        record["m_target"] = 0.0 if self._braked else self._inverse_torque
         record["q_actual"] = q
         record["qd_actual"] = qd
-        record["i_actual"] = self.i_measured
+        record["i_actual"] = self._measured(i_actual)
         record["i_control"] = self.i_control
         record["tool_vector_actual"][:3] = data.site_xpos[self._flange_site]
         record["tool_vector_actual"][3:] = kinematics.rotation_vector(flange_R)
@@ -696,18 +927,19 @@ class Controller:
         record["tool_accelerometer_values"] = flange_R.T @ self._gravity_reaction
         record["speed_scaling"] = 1.0
         mujoco.mj_jacSubtreeCom(model, data, self._jac_com, 0)
-        record["linear_momentum_norm"] = float(
-            np.linalg.norm(self._jac_com @ qd) * self._total_mass
+        # |v_com| by math.hypot: np.linalg.norm costs ~1 µs more on three numbers.
+        record["linear_momentum_norm"] = (
+            math.hypot(*(self._jac_com @ qd).tolist()) * self._total_mass
         )
         v_main = config.supply_voltage_v if self.robot_mode is not RobotMode.POWER_OFF else 0.0
         v_robot = (
-            v_main - config.cable_resistance_ohm * self.robot_current_a
+            v_main - config.cable_resistance_ohm * robot_current_a
             if self.robot_mode in (RobotMode.RUNNING, RobotMode.IDLE)
             else 0.0
         )
         record["v_main"] = v_main
         record["v_robot"] = v_robot
-        record["i_robot"] = self.robot_current_a if v_robot else 0.0
+        record["i_robot"] = robot_current_a if v_robot else 0.0
         record["v_actual"] = v_robot
         if "program_state" in names:
             # Same codes as RTDE's runtime_state: 1 stopped, 2 playing.

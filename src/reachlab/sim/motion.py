@@ -25,6 +25,10 @@ from reachlab.ur import urscript
 # Rounding guard for "how many cycles is this duration": 0.008 / 0.008 must be 1.
 _CYCLE_EPS = 1e-9
 
+# A ramp's acceleration before it starts (never written: a started ramp gets its own).
+_NO_ACCELERATION = np.zeros(6)
+_NO_ACCELERATION.flags.writeable = False
+
 
 def cycles_for(duration_s: float, cycle_s: float) -> int:
     """Whole cycles needed to cover ``duration_s`` (at least 0)."""
@@ -46,7 +50,15 @@ class TargetState:
         """Advance one cycle at constant acceleration ``qdd`` (exact for a ramp)."""
         self.q += self.qd * dt + 0.5 * dt * dt * qdd
         self.qd += qdd * dt
-        self.qdd = qdd
+        # Copied in place: the target never shares an array with a motion (a ramp keeps
+        # its acceleration, and Hold and coast() write the target's qdd in place).
+        self.qdd[:] = qdd
+
+    def coast(self, dt: float) -> None:
+        """Advance one cycle at constant velocity: ``integrate`` with zero acceleration,
+        in the fewest numpy calls (it runs every cycle of a streamed ``speedj``)."""
+        self.q += self.qd * dt
+        self.qdd.fill(0.0)
 
     @property
     def moving(self) -> bool:
@@ -86,14 +98,17 @@ class VelocityRamp(Motion):
         self.return_after_s = return_after_s
         self._ramp_cycles = 0
         self._cycles_to_return = 0
-        self._qdd = np.zeros(6)
+        self._qdd = _NO_ACCELERATION  # read only while ramping (then set by start)
         self._done_cycles = 0
 
     def start(self, target: TargetState, cycle_s: float) -> None:
         change = self.qd_goal - target.qd
-        leading = float(np.max(np.abs(change)))
+        # Python's max over the list: a numpy reduction costs ~1 µs on 6 numbers, and
+        # this runs every cycle when speedj is streamed (the inputs are finite).
+        leading = max(map(abs, change.tolist()))
         self._ramp_cycles = cycles_for(leading / self.acceleration, cycle_s)
-        self._qdd = change / (self._ramp_cycles * cycle_s) if self._ramp_cycles else np.zeros(6)
+        if self._ramp_cycles:
+            self._qdd = change / (self._ramp_cycles * cycle_s)
         self._cycles_to_return = (
             self._ramp_cycles
             if self.return_after_s is None
@@ -111,17 +126,17 @@ class VelocityRamp(Motion):
             if self._done_cycles + 1 == self._ramp_cycles:
                 target.qd[:] = self.qd_goal  # land exactly, free of rounding
         else:
-            target.integrate(np.zeros(6), cycle_s)
+            target.coast(cycle_s)
         self._done_cycles += 1
-        return self.returned
+        return self._done_cycles >= self._cycles_to_return  # self.returned, inlined
 
 
 class Hold(Motion):
     """Stay at rest at the current target position (the idle controller)."""
 
     def step(self, target: TargetState, cycle_s: float) -> bool:
-        target.qd[:] = 0.0
-        target.qdd[:] = 0.0
+        target.qd.fill(0.0)
+        target.qdd.fill(0.0)
         return False
 
 

@@ -1,0 +1,533 @@
+"""The RL process's runtimes, on either clock: environment thread, agent step, resets.
+
+Two runtimes drive a robot for a :class:`~reachlab.task.reacher.ReacherTask`:
+
+- :class:`ConcurrentRuntime`, the computational model of SPEC §2: an *environment
+  thread* wakes on every packet, checks the boundaries, computes the observation and
+  reward, and turns the latest action into the actuation command (with safety
+  overrides), while the agent-facing :meth:`step` only hands over an action and
+  waits for the action-cycle deadline. An optional seeded *action-update delay*
+  holds each action back before the environment thread uses it.
+- :class:`SequentialRuntime`, the comparison: no environment thread, and each
+  command is sent once: every step reads the latest packet, computes, and sends one
+  command.
+
+Both share resets and timing: a reset stops the arm, ``movej``-s it to the start
+pose, waits until it has settled and draws the next target; the episode clock
+starts at the first step after the reset; between episodes (a learning update, say)
+the arm is held still, and that time is never counted as experience or as overruns.
+Protective stops end the episode; the next reset waits until UR allows the release
+(5 s), unlocks and starts again, and a run with too many stops ends with a clear
+error.
+
+The clock is not this module's business: a :class:`RobotPort` supplies time,
+packets and command sending. :class:`~reachlab.runtime.realtime.DriverPort` does so
+on the wall clock through the robot driver (the environment thread is a real
+thread); :class:`~reachlab.runtime.simtime.SimulatedPort` on a virtual clock by
+running discrete events (the environment thread's update is an event). The logic
+below is the same code in both, which is what makes the clocks agree. Times are
+integer nanoseconds of the port's clock. This module knows timing, not what the
+reward means.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+from abc import ABC, abstractmethod
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from reachlab.config import require_positive
+from reachlab.runtime.delays import DelaySpec, derive_seed
+from reachlab.task.actions import ActionTransform, JointCommand
+from reachlab.task.reacher import ReacherTask, TargetSequence
+from reachlab.task.safety import ProtectiveStopPolicy, SafetyOverride
+from reachlab.ur.codes import SafetyMode
+
+SINGLE_SEND_SLACK_S = 0.008
+"""One CB3 cycle: a command sent once must outlast a late successor by that much."""
+_RECOVERY_POLLS = 25
+"""Packets to wait for the release of a protective stop before asking again."""
+_RECOVERY_RETRY_S = 0.5
+
+
+@dataclass(frozen=True)
+class RuntimeConfig:
+    """Timing and reset settings of the runtimes (units in the names)."""
+
+    action_delay: str = "none"
+    """Action-update delay between computing an action and the environment thread
+    using it, a DelaySpec text (``"exponential:0.08"``). Concurrent runtime only."""
+    seed: int = 0
+    """Trial seed: targets and the action-delay stream derive from it."""
+    reset_acceleration_rad_s2: float = 1.0
+    reset_speed_rad_s: float = 0.6
+    settle_position_rad: float = 0.005
+    settle_speed_rad_s: float = 0.01
+    reset_timeout_s: float = 15.0
+    stop_deceleration_rad_s2: float = 2.0
+    packet_timeout_s: float = 1.0
+    reset_motion: str = "movej"
+    """``"movej"``: resets move the arm to the start pose with the real ``movej``;
+    ``"place"``: put it there at once (a simulated robot only; saves ~3 s per reset)."""
+
+    RESET_MOTIONS = ("movej", "place")
+
+    def __post_init__(self) -> None:
+        DelaySpec.parse(self.action_delay)
+        if self.reset_motion not in self.RESET_MOTIONS:
+            raise ValueError(
+                f"RuntimeConfig.reset_motion must be one of {self.RESET_MOTIONS}, "
+                f"got {self.reset_motion!r}"
+            )
+        require_positive(
+            self, "reset_acceleration_rad_s2", "reset_speed_rad_s", "settle_position_rad",
+            "settle_speed_rad_s", "reset_timeout_s", "stop_deceleration_rad_s2",
+            "packet_timeout_s",
+        )  # fmt: skip
+
+
+class RobotUnavailable(RuntimeError):
+    """The robot stopped streaming, or would not settle."""
+
+
+@dataclass(frozen=True, slots=True)
+class RobotState:
+    """What one packet says, as the task needs it (``arrival_ns`` on the port's clock)."""
+
+    seq: int
+    arrival_ns: int
+    controller_time_s: float
+    q_actual: np.ndarray
+    qd_actual: np.ndarray
+    q_target: np.ndarray
+    qd_target: np.ndarray
+    safety_mode: int
+    dropped_before: bool
+
+
+class RobotPort(ABC):
+    """The robot side of a runtime on one clock: time, packets, commands.
+
+    Calls that wait do so on the port's clock: sleeping on the wall clock, or
+    running simulated events until the virtual clock gets there.
+    """
+
+    @abstractmethod
+    def now_ns(self) -> int:
+        """The port's clock, in integer nanoseconds."""
+
+    @abstractmethod
+    def wait_until_ns(self, deadline_ns: int) -> None:
+        """Return at ``deadline_ns`` (at once if it has passed)."""
+
+    @abstractmethod
+    def next_state(self, timeout_s: float) -> RobotState | None:
+        """Block until a packet newer than any seen so far arrives (None on timeout)."""
+
+    @abstractmethod
+    def latest_state(self) -> RobotState | None:
+        """The newest packet seen, without waiting (None before the first)."""
+
+    @abstractmethod
+    def send(self, command: JointCommand) -> None:
+        """Hand ``command`` to the driver (repeated per packet or sent once, as the
+        driver is configured; one-shot ``stopj``/``movej`` are sent once)."""
+
+    @abstractmethod
+    def unlock_protective_stop(self) -> None:
+        """Ask the controller to release a protective stop (refused within 5 s)."""
+
+    @abstractmethod
+    def dropped_packets(self) -> int:
+        """Packets the driver found missing in the stream so far."""
+
+    @abstractmethod
+    def run_environment(self, update: Callable[[RobotState], None]) -> None:
+        """From now on, call ``update`` with every new packet on the environment thread."""
+
+    def place_arm(self, q: np.ndarray) -> None:
+        """Put the arm at ``q`` at rest at once: only a simulated robot can."""
+        raise NotImplementedError(
+            f"{type(self).__name__} cannot place the arm; use reset_motion='movej'"
+        )
+
+    def agent_turn(self) -> None:
+        """The agent computes between a step's return and its next step. On the wall
+        clock that takes the time it takes; a simulated clock advances by a model."""
+        return None
+
+    def unavailable_reason(self) -> str:
+        """Why packets may have stopped, for error messages."""
+        return "no further information"
+
+    def close(self) -> None:
+        """Stop the environment thread, if any (the robot side is closed by its owner)."""
+        return None
+
+
+@dataclass
+class StepTiming:
+    """Timing of the step just returned, for ``info``."""
+
+    achieved_cycle_s: float
+    observation_age_s: float
+    overruns: int
+    dropped_packets: int
+
+
+class _RuntimeBase:
+    """Resets, deadlines and protective stops, common to both runtimes."""
+
+    def __init__(
+        self,
+        port: RobotPort,
+        task: ReacherTask,
+        transform: ActionTransform,
+        config: RuntimeConfig | None = None,
+    ) -> None:
+        self.port = port
+        self.task = task
+        self.transform = transform
+        self.config = config or RuntimeConfig()
+        self.cycle_s = task.config.cycle_s
+        self.cycle_ns = round(task.config.cycle_s * 1e9)
+        self.safety = SafetyOverride(task)
+        self.stops = ProtectiveStopPolicy()
+        self.targets = TargetSequence(task, self.config.seed)
+        self.target = np.zeros(len(task.fingertip(task.start_q)))
+        self.previous_action = np.zeros(task.n)
+        self.overruns = 0
+        self.steps_in_episode = 0
+        self.protective_stopped = False
+        self._stop_seen_ns: int | None = None
+        self._deadline_ns: int | None = None
+        self._last_return_ns: int | None = None
+
+    # --- packets --------------------------------------------------------------------
+
+    def _next_state(self, timeout_s: float | None = None) -> RobotState:
+        timeout = timeout_s or self.config.packet_timeout_s
+        state = self.port.next_state(timeout)
+        if state is None:
+            raise RobotUnavailable(f"no packet for {timeout} s ({self.port.unavailable_reason()})")
+        return state
+
+    def latest_state(self) -> RobotState:
+        state = self.port.latest_state()
+        return state if state is not None else self._next_state()
+
+    # --- resets ---------------------------------------------------------------------
+
+    def reset(self) -> tuple[np.ndarray, dict[str, object]]:
+        """Stop, recover from a protective stop if needed, movej to the start, settle,
+        and draw the next target. Returns the first observation and info."""
+        self._hold()
+        state = self._next_state()
+        if state.safety_mode == SafetyMode.PROTECTIVE_STOP or self.protective_stopped:
+            self._recover_from_protective_stop()
+        self.port.send(self._hold_command())
+        self._wait_until(lambda s: bool(np.all(np.abs(s.qd_actual) < 0.05)), "stop")
+        state = self._move_to_start()
+        self.target = np.asarray(self.targets.next(), dtype=np.float64)
+        self.transform.reset()
+        self.previous_action = np.zeros(self.task.n)
+        self.overruns = 0
+        self.steps_in_episode = 0
+        self.protective_stopped = False
+        self._deadline_ns = None  # the episode clock starts at the first step
+        self._last_return_ns = None
+        self._on_reset(state)
+        observation = self.task.observation(
+            state.q_actual, state.qd_actual, self.target, self.previous_action
+        )
+        return observation, {"target": self.target.copy()}
+
+    def _move_to_start(self) -> RobotState:
+        config = self.config
+        if config.reset_motion == "place":
+            self.port.place_arm(self.task.start_q)
+            return self._wait_until(self._settled, "settle at the start pose")
+        self.port.send(
+            JointCommand(
+                "movej",
+                self.task.start_q,
+                {"a": config.reset_acceleration_rad_s2, "v": config.reset_speed_rad_s},
+            )
+        )
+        return self._wait_until(self._settled, "reach the start pose")
+
+    def _settled(self, state: RobotState) -> bool:
+        config = self.config
+        return bool(
+            np.all(np.abs(state.q_actual - self.task.start_q) < config.settle_position_rad)
+            and np.all(np.abs(state.qd_actual) < config.settle_speed_rad_s)
+        )
+
+    def _wait_until(self, condition: Callable[[RobotState], bool], what: str) -> RobotState:
+        deadline = self.port.now_ns() + round(self.config.reset_timeout_s * 1e9)
+        while self.port.now_ns() < deadline:
+            state = self._next_state()
+            if state.safety_mode == SafetyMode.PROTECTIVE_STOP:
+                self._recover_from_protective_stop()
+                continue
+            if condition(state):
+                return state
+        raise RobotUnavailable(f"the arm did not {what} within {self.config.reset_timeout_s} s")
+
+    def _recover_from_protective_stop(self) -> None:
+        """Wait until UR allows the release (5 s), unlock, wait for NORMAL."""
+        port = self.port
+        stopped_at = self._stop_seen_ns if self._stop_seen_ns is not None else port.now_ns()
+        self.stops.record(stopped_at / 1e9)  # raises once there are too many
+        port.wait_until_ns(stopped_at + round((self.stops.min_unlock_wait_s + 0.1) * 1e9))
+        deadline = port.now_ns() + round(self.config.reset_timeout_s * 1e9)
+        while port.now_ns() < deadline:
+            port.unlock_protective_stop()
+            for _ in range(_RECOVERY_POLLS):
+                if self._next_state().safety_mode != SafetyMode.PROTECTIVE_STOP:
+                    self._stop_seen_ns = None
+                    self.protective_stopped = False
+                    return
+            port.wait_until_ns(port.now_ns() + round(_RECOVERY_RETRY_S * 1e9))
+        raise RobotUnavailable("the protective stop could not be released")
+
+    # --- stepping -------------------------------------------------------------------
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, dict[str, object]]:
+        """Hand over ``action``, wait for the action-cycle deadline, return
+        (observation, reward, protective_stop, info)."""
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (self.task.n,) or not np.all(np.isfinite(action)):
+            raise ValueError(
+                f"action must be {self.task.n} finite numbers, got {np.array2string(action)}"
+            )
+        port = self.port
+        port.agent_turn()
+        now = port.now_ns()
+        agent_ns = now - self._last_return_ns if self._last_return_ns is not None else 0
+        if self._deadline_ns is None:
+            self._deadline_ns = now  # the episode clock starts now
+        elif now > self._deadline_ns + self.cycle_ns:
+            # The agent came back later than a whole cycle after the deadline: the
+            # agent's computation overran the action cycle.
+            self.overruns += 1
+            self._deadline_ns = now
+        self._dispatch(action)
+        self._deadline_ns += self.cycle_ns
+        port.wait_until_ns(self._deadline_ns)
+        state = self._observe()
+        returned = port.now_ns()
+        achieved_ns = (
+            returned - self._last_return_ns if self._last_return_ns is not None else self.cycle_ns
+        )
+        self._last_return_ns = returned
+        self.steps_in_episode += 1
+        distance = self.task.distance(state.q_actual, self.target)
+        observation = self.task.observation(
+            state.q_actual, state.qd_actual, self.target, self.previous_action
+        )
+        reward = self.task.reward(distance)
+        stopped = state.safety_mode == SafetyMode.PROTECTIVE_STOP
+        if stopped and not self.protective_stopped:
+            self.protective_stopped = True
+            self._stop_seen_ns = returned
+        timing = StepTiming(
+            achieved_ns / 1e9,
+            (returned - state.arrival_ns) / 1e9,
+            self.overruns,
+            port.dropped_packets(),
+        )
+        info: dict[str, object] = {
+            "distance": distance,
+            "reward_terms": self.task.reward_terms(distance),
+            "achieved_cycle_s": timing.achieved_cycle_s,
+            "observation_age_s": timing.observation_age_s,
+            "agent_time_s": agent_ns / 1e9,
+            "overruns": timing.overruns,
+            "dropped_packets": timing.dropped_packets,
+            "protective_stop": stopped,
+            "controller_time_s": state.controller_time_s,
+        }
+        return observation, reward, stopped, info
+
+    def end_episode(self) -> None:
+        """The episode is over: hold the arm still until the next reset."""
+        self._hold()
+        self._deadline_ns = None
+
+    # --- hooks ----------------------------------------------------------------------
+
+    def _hold_command(self) -> JointCommand:
+        return JointCommand("stopj", np.zeros(6), {"a": self.config.stop_deceleration_rad_s2})
+
+    def _on_reset(self, state: RobotState) -> None: ...
+
+    def _dispatch(self, action: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def _observe(self) -> RobotState:
+        raise NotImplementedError
+
+    def _hold(self) -> None:
+        self.port.send(self._hold_command())
+
+    def close(self) -> None:
+        self._hold()
+        self.port.close()
+
+
+class SequentialRuntime(_RuntimeBase):
+    """Read the latest packet, compute, send one command: once per step, no threads.
+
+    The driver must send each command once (``actuation="once"``); its ``speedj``
+    ``t`` covers the action cycle."""
+
+    def _dispatch(self, action: np.ndarray) -> None:
+        state = self.latest_state()
+        command = self.safety.check(state.q_target, state.qd_target, state.q_actual)
+        if command is None:
+            command = self.transform.command(action, state.q_actual, state.qd_actual)
+        self.port.send(self._sent_once(command))
+        self.previous_action = action
+
+    def _sent_once(self, command: JointCommand) -> JointCommand:
+        """Sent once per step, the command must last the whole action cycle: its
+        blocking time ``t`` becomes the cycle plus one controller cycle of slack."""
+        if command.kind not in ("speedj", "servoj"):
+            return command
+        parameters = {**command.parameters, "t": self.cycle_s + SINGLE_SEND_SLACK_S}
+        return dataclasses.replace(command, parameters=parameters)
+
+    def _observe(self) -> RobotState:
+        return self.latest_state()
+
+
+class ConcurrentRuntime(_RuntimeBase):
+    """The environment thread of SPEC §2 beside the agent-facing step."""
+
+    def __init__(
+        self,
+        port: RobotPort,
+        task: ReacherTask,
+        transform: ActionTransform,
+        config: RuntimeConfig | None = None,
+    ) -> None:
+        super().__init__(port, task, transform, config)
+        self.action_delay = DelaySpec.parse(self.config.action_delay).build(
+            derive_seed(self.config.seed, "action_update_delay")
+        )
+        self._lock = threading.Lock()
+        self._pending: deque[tuple[int, np.ndarray]] = deque()
+        self._active = False
+        self._current_action: np.ndarray | None = None
+        self._last_command: JointCommand | None = None
+        self._last_sent_action: np.ndarray | None = None
+        self._command_action: np.ndarray | None = None  # the action _action_command is for
+        self._action_command: JointCommand | None = None
+        self._hold_stopj = self._hold_command()
+        self._failure: BaseException | None = None
+        self.environment_cycles = 0
+        port.run_environment(self._environment_update)
+
+    # --- environment thread ---------------------------------------------------------
+
+    def _environment_update(self, state: RobotState) -> None:
+        """One wake-up of the environment thread, on a new packet."""
+        try:
+            self.environment_cycles += 1
+            with self._lock:
+                if not self._active:
+                    return
+                now = self.port.now_ns()
+                while self._pending and self._pending[0][0] <= now:
+                    self._current_action = self._pending.popleft()[1]
+                action = self._current_action
+            deadline = self._deadline_ns
+            if deadline is not None and now > deadline + self.cycle_ns:
+                # The agent is not stepping (it overran): hold the arm meanwhile.
+                if self._last_command is not self._hold_stopj:
+                    self.port.send(self._hold_stopj)
+                    self._last_command = self._hold_stopj
+                return
+            if action is None:
+                return
+            command = self.safety.check(state.q_target, state.qd_target, state.q_actual)
+            if command is None:
+                command = self._command_for(action, state)
+            # Every new action is sent, even if equal to the last: the agent's steps
+            # are the driver watchdog's heartbeat. Between actions only a change (an
+            # override starting or ending) is sent.
+            if action is not self._last_sent_action or (
+                command is not self._last_command and command != self._last_command
+            ):
+                self.port.send(command)
+                self._last_command = command
+                self._last_sent_action = action
+        except BaseException as error:  # surfaced to the agent at its next step
+            self._failure = error
+
+    def _command_for(self, action: np.ndarray, state: RobotState) -> JointCommand:
+        """The actuation command of an action, computed once per action (position
+        control integrates from the joint positions at the time it is applied)."""
+        if self._command_action is not action:
+            self._command_action = action
+            self._action_command = self.transform.command(action, state.q_actual, state.qd_actual)
+            with self._lock:
+                self.previous_action = action
+        assert self._action_command is not None
+        return self._action_command
+
+    # --- agent side -----------------------------------------------------------------
+
+    def _check_environment(self) -> None:
+        if self._failure is not None:
+            raise RuntimeError("the environment thread failed") from self._failure
+
+    def _dispatch(self, action: np.ndarray) -> None:
+        self._check_environment()
+        delay_ns = round(self.action_delay.sample() * 1e9)
+        with self._lock:
+            self._pending.append((self.port.now_ns() + delay_ns, action.copy()))
+            self._active = True
+
+    def _observe(self) -> RobotState:
+        return self.latest_state()
+
+    def _next_state(self, timeout_s: float | None = None) -> RobotState:
+        self._check_environment()
+        return super()._next_state(timeout_s)
+
+    def _on_reset(self, state: RobotState) -> None:
+        with self._lock:
+            self._pending.clear()
+            self._current_action = None
+            self._command_action = None
+            self._last_command = None
+
+    def _hold(self) -> None:
+        with self._lock:
+            self._active = False
+            self._pending.clear()
+            self._current_action = None
+        self._last_command = None
+        self.port.send(self._hold_stopj)
+
+
+Runtime = ConcurrentRuntime | SequentialRuntime
+
+__all__ = [
+    "SINGLE_SEND_SLACK_S",
+    "ConcurrentRuntime",
+    "RobotPort",
+    "RobotState",
+    "RobotUnavailable",
+    "Runtime",
+    "RuntimeConfig",
+    "SequentialRuntime",
+    "StepTiming",
+]

@@ -1,0 +1,487 @@
+"""Simulated time: the runtimes of :mod:`reachlab.runtime.core` on a deterministic event clock.
+
+The same controller model (:mod:`reachlab.sim.controller`), task, delay models
+(:mod:`reachlab.runtime.delays`) and link models (:mod:`reachlab.runtime.link`) as
+real time, stepped by a discrete-event scheduler on a virtual clock in integer
+nanoseconds, with no sockets, threads or sleeping. What happens, and when:
+
+==========================  ==============================================================
+event                       time
+==========================  ==============================================================
+controller cycle + packet   every controller cycle (8 ms CB3, 2 ms e-Series)
+packet reaches the driver   emission + downlink delay (link model, in order)
+packet visible to the RL    arrival + ``packet_visible_latency``
+process
+environment-thread update   visible + ``environment_latency`` (its command is written then)
+actuator sends on a packet  arrival + ``actuator_latency`` (``actuation="packet"``); the
+                            actuator is busy while it sleeps an actuation delay, and
+                            wake-ups meanwhile are merged, as with the driver's thread
+actuator sends a new        written + ``command_latency`` (``"immediate"``, ``"once"``)
+command
+command on the wire         send + robot-actuation delay (``actuation_delay``)
+command at the controller   on the wire + uplink delay; it starts at the first cycle
+                            boundary ``compile_time_s`` later (the controller model)
+agent's next step           the step's return + ``agent_latency`` (observation, policy)
+action used by the          the agent's step + action-update delay (the runtime's)
+environment thread
+protective-stop unlock      asked + ``unlock_latency`` (a dashboard round trip)
+==========================  ==============================================================
+
+Events at the same time run in the order they were scheduled, and the controller
+cycle of a time runs after every other event of that time. Every random draw comes
+from a stream seeded by purpose (:func:`~reachlab.runtime.delays.derive_seed`), so a
+seed and a configuration fix every observation, reward and timing record, bit for
+bit, in any process. The latencies are constants by default, measured from the
+real-time runtime on the simulated UR5 (``reachlab measure agreement`` measures them
+again); any :class:`~reachlab.runtime.delays.DelaySpec` text may replace them.
+
+Not modelled: the operating system's scheduling jitter, the GIL, CPU load, packets
+the server drops for a slow reader, TCP segmenting, and the environment thread
+falling behind when its work takes longer than a cycle.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from reachlab.config import require_positive
+from reachlab.driver.buffers import CommandKind
+from reachlab.driver.timing import TimingLogWriter, fresh_log_directory
+from reachlab.runtime.core import (
+    ConcurrentRuntime,
+    RobotPort,
+    RobotState,
+    Runtime,
+    RuntimeConfig,
+    SequentialRuntime,
+)
+from reachlab.runtime.delays import DelayModel, DelaySpec, derive_seed
+from reachlab.runtime.link import LinkModel, LinkSpec, link_pair
+from reachlab.sim.controller import Controller, ControllerConfig
+from reachlab.task.actions import ActionTransform, JointCommand
+from reachlab.task.reacher import ReacherTask
+from reachlab.ur import urscript
+
+ACTUATIONS = ("packet", "immediate", "once")
+_KINDS = {
+    "speedj": CommandKind.SPEEDJ,
+    "servoj": CommandKind.SERVOJ,
+    "stopj": CommandKind.STOPJ,
+    "movej": CommandKind.MOVEJ,
+}
+_MOTION_KINDS = (CommandKind.SPEEDJ, CommandKind.SERVOJ)
+_TRIGGER_PACKET, _TRIGGER_COMMAND, _TRIGGER_WATCHDOG = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class SimTimeConfig:
+    """How the driver, the link and the RL process's computations take time.
+
+    Latencies are :class:`DelaySpec` texts (``"constant:0.00015"``,
+    ``"exponential:0.0002"``, ``"trace:file.csv"``); the defaults are constants
+    measured from the real-time runtime on the simulated UR5 (medians, 2-core
+    machine, see ``docs/simulated-time.md``).
+    """
+
+    link: str = "wired"
+    """Link between the driver and the controller, a :class:`LinkSpec` text
+    (``wired``, ``wifi``, ``trace:FILE``), applied to packets and commands."""
+    actuation: str = "packet"
+    """As :attr:`reachlab.driver.process.DriverConfig.actuation`."""
+    actuation_delay: str = "none"
+    """Robot-actuation delay slept by the actuator before each send."""
+    seed: int = 0
+    """Seeds the actuation-delay, link and latency streams (by purpose)."""
+    packet_visible_latency: str = "constant:0.00015"
+    """Driver receives a packet → the RL process sees it (shared-memory ring, wake-up)."""
+    environment_latency: str = "exponential:0.000125"
+    """Environment thread woken → its command written (boundary check, transform).
+    Exponential, so that it races the actuator as in real time: a new command misses
+    the packet it answers (and leaves on the next) in exp(−0.15/0.125) ≈ 30 % of cases."""
+    actuator_latency: str = "constant:0.0003"
+    """Driver receives a packet → the actuator's command on the wire."""
+    command_latency: str = "constant:0.00029"
+    """RL process writes a command → on the wire (``immediate``/``once`` actuation)."""
+    agent_latency: str = "constant:0.0004"
+    """A step returns → the agent's next step hands over its action (observation,
+    Gymnasium wrappers, policy inference)."""
+    unlock_latency_s: float = 0.005
+    """A protective-stop unlock asked → it reaches the controller (dashboard)."""
+    watchdog_timeout_s: float = 0.5
+    stop_deceleration_rad_s2: float = 2.0
+    timing_log_dir: str | None = None
+    """Directory for a timing log in the driver's format (None: none)."""
+    name: str = "robot"
+    """The timing log's run name."""
+
+    LATENCIES = (
+        "packet_visible_latency",
+        "environment_latency",
+        "actuator_latency",
+        "command_latency",
+        "agent_latency",
+    )
+
+    def __post_init__(self) -> None:
+        if self.actuation not in ACTUATIONS:
+            raise ValueError(
+                f"SimTimeConfig.actuation must be one of {ACTUATIONS}, got {self.actuation!r}"
+            )
+        LinkSpec.parse(self.link)
+        for name in ("actuation_delay", *self.LATENCIES):
+            try:
+                DelaySpec.parse(getattr(self, name))
+            except ValueError as error:
+                raise ValueError(f"SimTimeConfig.{name}: {error}") from None
+        require_positive(self, "watchdog_timeout_s", "stop_deceleration_rad_s2")
+        if not self.unlock_latency_s >= 0:
+            raise ValueError(
+                f"SimTimeConfig.unlock_latency_s must be >= 0, got {self.unlock_latency_s}"
+            )
+
+
+class EventScheduler:
+    """A discrete-event clock in integer nanoseconds.
+
+    One periodic source (the controller cycle) runs beside a heap of one-off events;
+    at equal times one-off events run first, in the order they were scheduled.
+    """
+
+    def __init__(self, period_ns: int, tick: Callable[[], None]) -> None:
+        if period_ns <= 0:
+            raise ValueError(f"the scheduler's period must be positive, got {period_ns} ns")
+        self.now_ns = 0
+        self.events_run = 0
+        self._heap: list[tuple[int, int, Callable[[Any], None], Any]] = []
+        self._order = 0
+        self._period_ns = period_ns
+        self._tick = tick
+        self._next_tick_ns = period_ns
+
+    def at(self, time_ns: int, action: Callable[[Any], None], argument: Any = None) -> None:
+        """Run ``action(argument)`` at ``time_ns`` (not before now)."""
+        if time_ns < self.now_ns:
+            raise ValueError(f"cannot schedule at {time_ns} ns: the clock is at {self.now_ns} ns")
+        heapq.heappush(self._heap, (time_ns, self._order, action, argument))
+        self._order += 1
+
+    def run_until(self, end_ns: int, stop: Callable[[], bool] | None = None) -> bool:
+        """Run every event up to ``end_ns``; with ``stop``, return True as soon as it
+        holds after an event (the clock at that event), else False at ``end_ns``."""
+        heap, pop = self._heap, heapq.heappop
+        while True:
+            tick_ns = self._next_tick_ns
+            if heap and heap[0][0] <= tick_ns:
+                time_ns = heap[0][0]
+                if time_ns > end_ns:
+                    break
+                _, _, action, argument = pop(heap)
+                self.now_ns = time_ns
+                action(argument)
+            else:
+                if tick_ns > end_ns:
+                    break
+                self.now_ns = tick_ns
+                self._next_tick_ns = tick_ns + self._period_ns
+                self._tick()
+            self.events_run += 1
+            if stop is not None and stop():
+                return True
+        if end_ns > self.now_ns:
+            self.now_ns = end_ns
+        return False
+
+
+class _Latency:
+    """A latency model read in integer nanoseconds; constants skip the sampling."""
+
+    def __init__(self, model: DelayModel) -> None:
+        self.model = model
+        self.constant_ns: int | None = None
+        if type(model).__name__ in ("NoDelay", "ConstantDelay"):
+            self.constant_ns = round(model.sample() * 1e9)
+
+    def next_ns(self) -> int:
+        if self.constant_ns is not None:
+            return self.constant_ns
+        return round(self.model.sample() * 1e9)
+
+
+@dataclass(slots=True)
+class _Command:
+    """A command the RL process wrote, as the simulated driver holds it."""
+
+    seq: int
+    kind: CommandKind
+    script: urscript.Command | None  # None for a protective-stop unlock
+    write_ns: int
+
+
+class SimulatedPort(RobotPort):
+    """The simulated UR5, its link and its driver, on the scheduler's clock."""
+
+    def __init__(
+        self,
+        controller_config: ControllerConfig | None = None,
+        config: SimTimeConfig | None = None,
+    ) -> None:
+        self.config = config = config or SimTimeConfig()
+        self.controller = Controller(controller_config)
+        self.cycle_ns = round(self.controller.cycle_s * 1e9)
+        self.clock = EventScheduler(self.cycle_ns, self._controller_cycle)
+        seed = config.seed
+        self.link_spec = LinkSpec.parse(config.link)
+        self._downlink: LinkModel
+        self._uplink: LinkModel
+        self._downlink, self._uplink = link_pair(self.link_spec, seed)
+        self._wired = self.link_spec.kind == "wired" and self.link_spec.latency_s == 0
+        latency = {
+            name: _Latency(DelaySpec.parse(getattr(config, name)).build(derive_seed(seed, name)))
+            for name in SimTimeConfig.LATENCIES
+        }
+        self._visible = latency["packet_visible_latency"]
+        self._environment = latency["environment_latency"]
+        self._actuator = latency["actuator_latency"]
+        self._command = latency["command_latency"]
+        self._agent = latency["agent_latency"]
+        self._actuation_delay = DelaySpec.parse(config.actuation_delay).build(
+            derive_seed(seed, "robot_actuation_delay")
+        )
+        self._repeat = config.actuation != "once"
+        self._wake_on_command = config.actuation in ("immediate", "once")
+        self._watchdog_ns = round(config.watchdog_timeout_s * 1e9)
+        self._update: Callable[[RobotState], None] | None = None
+        self._latest: RobotState | None = None
+        self._packets = 0
+        # The simulated driver: its command queue and actuator state.
+        self._commands: list[_Command] = []
+        self._command_seq = 0
+        self._motion: _Command | None = None
+        self._actuator_free_ns = 0
+        self._deferred: tuple[bool, bool, int] | None = None
+        self.commands_sent = 0
+        self.watchdog_stops = 0
+        self.log: TimingLogWriter | None = None
+        if config.timing_log_dir:
+            self.log = TimingLogWriter(
+                fresh_log_directory(Path(config.timing_log_dir), config.name),
+                run_name=config.name,
+                metadata={"clock": "simulated", "link": config.link,
+                          "actuation": config.actuation,
+                          "actuation_delay": config.actuation_delay},
+                clock="simulated time: ns since the simulation started",
+            )  # fmt: skip
+
+    # --- the controller and the downlink ----------------------------------------------
+
+    def _controller_cycle(self) -> None:
+        controller = self.controller
+        controller.step()
+        target = controller.target
+        data = controller.data
+        # The packet's values, read from the model's state (the wire format carries
+        # them as exact doubles, so nothing is lost by not encoding them).
+        packet = (
+            controller.time_s,
+            data.qpos.copy(),
+            data.qvel.copy(),
+            target.q.copy(),
+            target.qd.copy(),
+            int(controller.safety_mode),
+        )
+        now = self.clock.now_ns
+        arrival = now if self._wired else self._downlink.arrival_ns(now)
+        self.clock.at(arrival, self._packet_arrives, packet)
+
+    def _packet_arrives(self, packet: tuple[Any, ...]) -> None:
+        """The driver's sensor thread receives a packet."""
+        now = self.clock.now_ns
+        self._packets += 1
+        time_s, q, qd, q_target, qd_target, safety_mode = packet
+        state = RobotState(
+            self._packets, now, time_s, q, qd, q_target, qd_target, safety_mode, False
+        )
+        if self.log is not None:
+            self.log.add_packet(self._packets - 1, now, time_s)
+        clock = self.clock
+        clock.at(now + self._visible.next_ns(), self._publish, state)
+        if self._repeat or self._wake_on_command:
+            clock.at(now + self._actuator.next_ns(), self._actuator_wake_on_packet, now)
+
+    def _publish(self, state: RobotState) -> None:
+        """The packet is visible in the RL process: the environment thread wakes."""
+        self._latest = state
+        if self._update is not None:
+            self.clock.at(self.clock.now_ns + self._environment.next_ns(), self._update, state)
+
+    # --- the driver's actuator and the uplink ---------------------------------------
+
+    def _actuator_wake_on_packet(self, trigger_ns: int) -> None:
+        self._actuator_wake(True, False, trigger_ns)
+
+    def _actuator_wake_on_command(self, trigger_ns: int) -> None:
+        self._actuator_wake(False, True, trigger_ns)
+
+    def _actuator_wake(self, on_packet: bool, on_command: bool, trigger_ns: int) -> None:
+        """One turn of the driver's actuator loop (see driver.process._actuator_loop)."""
+        now = self.clock.now_ns
+        if now < self._actuator_free_ns:
+            # Still sleeping an actuation delay: wake-ups meanwhile merge into one.
+            if self._deferred is None:
+                self.clock.at(self._actuator_free_ns, self._deferred_wake)
+                self._deferred = (on_packet, on_command, trigger_ns)
+            else:
+                p, c, t = self._deferred
+                self._deferred = (p or on_packet, c or on_command, max(t, trigger_ns))
+            return
+        fresh = False
+        for command in self._commands:
+            if command.kind in _MOTION_KINDS:
+                self._motion, fresh = command, True
+            elif command.kind is CommandKind.UNLOCK_PROTECTIVE_STOP:
+                self.clock.at(now + round(self.config.unlock_latency_s * 1e9), self._unlock)
+            else:  # one-shot motion: sent once, and it ends the repeated command
+                self._motion = None
+                self._transmit(command, _TRIGGER_COMMAND, command.write_ns)
+        self._commands.clear()
+        motion = self._motion
+        if motion is None:
+            return
+        if now - motion.write_ns > self._watchdog_ns:
+            self.watchdog_stops += 1
+            stop = urscript.StopJ(self.config.stop_deceleration_rad_s2)
+            self._transmit(
+                _Command(motion.seq, CommandKind.STOPJ, stop, motion.write_ns),
+                _TRIGGER_WATCHDOG,
+                trigger_ns,
+            )
+            self._motion = None
+        elif fresh and (on_command or not self._repeat):
+            self._transmit(motion, _TRIGGER_COMMAND, motion.write_ns)
+        elif on_packet and self._repeat:
+            self._transmit(motion, _TRIGGER_PACKET, trigger_ns)
+
+    def _deferred_wake(self, _: object) -> None:
+        deferred, self._deferred = self._deferred, None
+        assert deferred is not None
+        self._actuator_wake(*deferred)
+
+    def _transmit(self, command: _Command, trigger: int, trigger_ns: int) -> None:
+        """Sleep the actuation delay, put the command on the wire, send it up the link."""
+        delay_ns = round(self._actuation_delay.sample() * 1e9)
+        sent_ns = max(self.clock.now_ns, self._actuator_free_ns) + delay_ns
+        self._actuator_free_ns = sent_ns
+        self.commands_sent += 1
+        arrival = sent_ns if self._wired else self._uplink.arrival_ns(sent_ns)
+        self.clock.at(arrival, self._command_arrives, command.script)
+        if self.log is not None:
+            self.log.add_send(
+                command.seq, int(command.kind), trigger, command.write_ns, trigger_ns,
+                delay_ns, sent_ns,
+            )  # fmt: skip
+
+    def _command_arrives(self, script: urscript.Command) -> None:
+        self.controller.receive_parsed([script], self.clock.now_ns / 1e9)
+
+    def _unlock(self, _: object) -> None:
+        self.controller.unlock_protective_stop()
+
+    # --- RobotPort ------------------------------------------------------------------
+
+    def now_ns(self) -> int:
+        return self.clock.now_ns
+
+    def wait_until_ns(self, deadline_ns: int) -> None:
+        if deadline_ns > self.clock.now_ns:
+            self.clock.run_until(deadline_ns)
+
+    def agent_turn(self) -> None:
+        self.wait_until_ns(self.clock.now_ns + self._agent.next_ns())
+
+    def next_state(self, timeout_s: float) -> RobotState | None:
+        seen = self._latest.seq if self._latest is not None else 0
+        end = self.clock.now_ns + round(timeout_s * 1e9)
+
+        def newer() -> bool:
+            latest = self._latest
+            return latest is not None and latest.seq > seen
+
+        return self._latest if self.clock.run_until(end, newer) else None
+
+    def latest_state(self) -> RobotState | None:
+        return self._latest
+
+    def send(self, command: JointCommand) -> None:
+        kind = _KINDS.get(command.kind)
+        if kind is None:
+            raise ValueError(f"unknown command kind {command.kind!r}")
+        # Validated here, as the driver validates on write: NaN never reaches the robot.
+        self._write(kind, command.to_urscript())
+
+    def unlock_protective_stop(self) -> None:
+        self._write(CommandKind.UNLOCK_PROTECTIVE_STOP, None)
+
+    def _write(self, kind: CommandKind, script: urscript.Command | None) -> None:
+        self._command_seq += 1
+        now = self.clock.now_ns
+        self._commands.append(_Command(self._command_seq, kind, script, now))
+        if self._wake_on_command:
+            self.clock.at(now + self._command.next_ns(), self._actuator_wake_on_command, now)
+
+    def place_arm(self, q: np.ndarray) -> None:
+        """Put the arm at ``q`` at rest at once (simulation only; see Controller.place_arm)."""
+        self.controller.place_arm(q)
+
+    def dropped_packets(self) -> int:
+        return 0  # TCP on a modelled link delays packets; it never loses them
+
+    def run_environment(self, update: Callable[[RobotState], None]) -> None:
+        if self._update is not None:
+            raise RuntimeError("this port already runs an environment thread")
+        self._update = update
+
+    def unavailable_reason(self) -> str:
+        return f"simulated link {self.config.link}, clock at {self.clock.now_ns / 1e9:.3f} s"
+
+    def close(self) -> None:
+        self._update = None
+        if self.log is not None:
+            self.log.close()
+            self.log = None
+
+
+def make_simulated_runtime(
+    task: ReacherTask,
+    transform: ActionTransform,
+    config: RuntimeConfig | None = None,
+    *,
+    concurrent: bool = True,
+    sim_config: SimTimeConfig | None = None,
+    controller_config: ControllerConfig | None = None,
+) -> Runtime:
+    """A concurrent or sequential runtime on a simulated UR5 in simulated time.
+
+    The sequential twin sends each command once (``actuation="once"``), as its
+    real-time original does."""
+    sim_config = sim_config or SimTimeConfig()
+    if not concurrent and sim_config.actuation != "once":
+        sim_config = dataclasses.replace(sim_config, actuation="once")
+    port = SimulatedPort(controller_config, sim_config)
+    cls = ConcurrentRuntime if concurrent else SequentialRuntime
+    return cls(port, task, transform, config)
+
+
+__all__ = [
+    "ACTUATIONS",
+    "EventScheduler",
+    "SimTimeConfig",
+    "SimulatedPort",
+    "make_simulated_runtime",
+]
