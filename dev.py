@@ -25,7 +25,7 @@ BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
 PYTHON = BIN / "python"
 
 # The main job, until the training command exists: the self-check of what is built.
-MAIN_JOB = ["selfcheck"]
+MAIN_JOB = ["train"]
 
 # Files whose content decides what the environment must contain.
 INSTALL_INPUTS = ["pyproject.toml", "dev.py"]

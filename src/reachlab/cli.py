@@ -199,13 +199,119 @@ def measure_interarrival(
     typer.echo(f"wrote {csv_path} and {png_path}")
 
 
+@app.command()
+def train(
+    dims: int = typer.Option(2, help="UR5 Reacher 2D or 6D."),
+    cycle: float = typer.Option(0.04, help="Action cycle time in seconds (0.008, 0.04, 0.08, 0.16)."),
+    control: str = typer.Option("velocity", help="velocity, position or direct_position."),
+    reward: str = typer.Option("linear", help="linear or precision."),
+    runtime: str = typer.Option("concurrent", help="concurrent or sequential."),
+    action_delay: str = typer.Option("none", help="Action-update delay, e.g. exponential:0.08."),
+    actuation_delay: str = typer.Option("none", help="Robot-actuation delay (exponential:0.002)."),
+    link: str = typer.Option("wired", help="Link model (simulated time): wired, wifi, trace:FILE."),
+    clock: str = typer.Option(None, help="sim or real (default: sim for the simulated UR5)."),
+    host: str = typer.Option(None, help="A real UR5's address (runs in real time)."),
+    learner: str = typer.Option("trpo", help="trpo, ppo or sac."),
+    std: str = typer.Option("network", help="Policy std: network (state-dependent) or parameter."),
+    seed: int = typer.Option(0, min=0, help="Trial seed: networks, targets, exploration."),
+    steps: int = typer.Option(150_000, min=1, help="Agent steps."),
+    minutes: float = typer.Option(None, help="Agent-experience minutes (instead of --steps)."),
+    episode: float = typer.Option(4.0, help="Episode length in seconds."),
+    batch_episodes: int = typer.Option(20, min=1, help="Episodes per on-policy batch."),
+    checkpoint_episodes: int = typer.Option(20, min=1, help="Episodes between checkpoints."),
+    out: Path = typer.Option(None, help="Run folder (default: runs/<learner>-<dims>d-seed<seed>)."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out."),
+) -> None:
+    """Train a learner on UR5 Reacher; write episodes, checkpoints, a summary and a curve."""
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )  # fmt: skip
+
+    from reachlab.agents.training import TrainConfig
+    from reachlab.agents.training import train as run_training
+    from reachlab.driver.timing import fresh_log_directory
+
+    console = Console()
+    try:
+        options = {
+            "dims": dims, "cycle_s": cycle, "control": control, "reward": reward,
+            "runtime": runtime, "action_delay": action_delay,
+            "actuation_delay": actuation_delay, "link": link, "clock": clock,
+            "learner": learner, "std": std, "seed": seed, "episode_s": episode,
+            "batch_episodes": batch_episodes, "checkpoint_episodes": checkpoint_episodes,
+        }  # fmt: skip
+        if host is not None:
+            options.update(robot="host", host=host)
+        config = (
+            TrainConfig.from_minutes(minutes, **options)
+            if minutes is not None
+            else TrainConfig(steps=steps, **options)
+        )
+        if resume and out is None:
+            raise ValueError("--resume needs the run's --out folder")
+        if out is None:
+            out = fresh_log_directory(Path("runs"), f"{learner}-{dims}d-seed{seed}")
+        if resume:
+            config = TrainConfig.from_json((out / "config.json").read_text())
+        columns = (
+            TextColumn("[bold]{task.description}"), BarColumn(bar_width=16), MofNCompleteColumn(),
+            TextColumn("steps · return {task.fields[latest]} · average {task.fields[average]}"),
+            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+        )  # fmt: skip
+        with Progress(*columns, console=console) as bar:
+            task = bar.add_task(
+                f"{config.learner.upper()} {config.dims}D", total=config.steps,
+                latest="—", average="—",
+            )  # fmt: skip
+
+            def show(done: int, latest: float, average: float) -> None:
+                bar.update(task, completed=done, latest=f"{latest:.1f}", average=f"{average:.1f}")
+
+            result = run_training(config, out, resume=resume, progress=show)
+    except (ValueError, FileExistsError, FileNotFoundError) as error:
+        typer.echo(f"reachlab train: {error}", err=True)
+        raise typer.Exit(code=2) from error
+    summary = result.summary
+    console.print(
+        f"{result.episodes} episodes, {result.steps} steps, {result.wall_s:.0f} s of wall time\n"
+        f"average return: first 20 episodes {summary['first_20_average_return']:.2f}, "
+        f"last 20 {summary['last_20_average_return']:.2f}; "
+        f"final distance over the last 20: {summary['last_20_final_distance_cm']:.2f} cm\n"
+        f"wrote {out}/episodes.csv, summary.json, learning-curve.png, model.zip"
+    )
+
+
+@app.command()
+def evaluate(
+    run: Path = typer.Argument(..., help="A training run's folder."),
+    episodes: int = typer.Option(10, min=1, help="Episodes to run."),
+    seed: int = typer.Option(None, help="Target seed (default: trial seed + 10000)."),
+    stochastic: bool = typer.Option(False, "--stochastic", help="Sample actions."),
+) -> None:
+    """Run a trained policy deterministically; print mean final distance and return."""
+    from reachlab.agents.training import evaluate as run_evaluation
+
+    try:
+        result = run_evaluation(run, episodes, seed=seed, deterministic=not stochastic)
+    except (ValueError, FileNotFoundError) as error:
+        typer.echo(f"reachlab evaluate: {error}", err=True)
+        raise typer.Exit(code=2) from error
+    typer.echo(result.report())
+
+
 @measure_app.command("agreement")
 def measure_agreement(
     episodes: int = typer.Option(5, min=1, help="Episodes in each clock."),
     seed: int = typer.Option(0, min=0, help="Trial seed (targets, delays, links)."),
     policy: str = typer.Option("jacobian", help="jacobian (closed loop) or sine (open loop)."),
     dims: int = typer.Option(2, help="2 or 6 (UR5 Reacher 2D or 6D)."),
-    cycle: float = typer.Option(0.04, help="Action cycle time [s]."),
+    cycle: float = typer.Option(0.04, help="Action cycle time in seconds."),
     control: str = typer.Option("velocity", help="velocity or position."),
     runtime: str = typer.Option("concurrent", help="concurrent or sequential."),
 ) -> None:

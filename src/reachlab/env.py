@@ -10,6 +10,7 @@ runtime's and the driver's business.
 from __future__ import annotations
 
 import dataclasses
+import pickle
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -277,6 +278,23 @@ class UR5ReacherEnv(gym.Env):
         if truncated:
             self._runtime.end_episode()
         return observation.astype(np.float32), float(reward), False, truncated, info
+
+    # --- snapshots (simulated time) --------------------------------------------------
+
+    def snapshot(self) -> bytes:
+        """The whole environment, simulated world included, as bytes: restoring it with
+        :meth:`restore` continues bit for bit where this one is (simulated time only)."""
+        if self.clock != "sim":
+            raise RuntimeError("only a simulated-time environment can be snapshot")
+        return pickle.dumps(self, protocol=pickle.HIGHEST_PROTOCOL)
+
+    @staticmethod
+    def restore(snapshot: bytes) -> UR5ReacherEnv:
+        """The environment a :meth:`snapshot` was taken of, in the state it was in."""
+        env = pickle.loads(snapshot)
+        if not isinstance(env, UR5ReacherEnv):
+            raise TypeError(f"not a UR5ReacherEnv snapshot: {type(env).__name__}")
+        return env
 
     def close(self) -> None:
         if self._runtime is not None:

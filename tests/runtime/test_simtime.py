@@ -277,3 +277,29 @@ def test_same_seed_gives_bit_identical_episodes_in_another_process() -> None:
     with multiprocessing.get_context("spawn").Pool(1) as pool:
         there = pool.apply(_noisy_digest, (8,))
     assert there == here
+
+
+def test_a_snapshot_continues_bit_for_bit_like_the_original() -> None:
+    env = UR5ReacherEnv(seed=1, **NOISY)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-0.3, 0.3, (300, 2)).astype(np.float32)
+    env.reset()
+    for action in actions[:130]:
+        env.step(action)
+    copy = UR5ReacherEnv.restore(env.snapshot())
+
+    def go_on(e: UR5ReacherEnv) -> str:
+        digest = hashlib.sha256()
+        for action in actions[130:]:
+            observation, reward, _, truncated, info = e.step(action)
+            digest.update(observation.tobytes() + np.float64(reward).tobytes())
+            digest.update(np.float64(info["observation_age_s"]).tobytes())
+            if truncated:
+                e.reset()
+        return digest.hexdigest()
+
+    assert go_on(copy) == go_on(env)
+    with pytest.raises(RuntimeError, match="only a simulated-time environment"):
+        UR5ReacherEnv.snapshot(type("Real", (), {"clock": "real"})())  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="not a UR5ReacherEnv snapshot"):
+        UR5ReacherEnv.restore(__import__("pickle").dumps([1, 2]))

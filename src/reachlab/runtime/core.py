@@ -207,6 +207,10 @@ class _RuntimeBase:
         self._stop_seen_ns: int | None = None
         self._deadline_ns: int | None = None
         self._last_return_ns: int | None = None
+        self.slack_task: Callable[[int], None] | None = None
+        """Work for the agent's side while a step waits for its deadline, after the
+        action was handed over (a learner's update, say); called with the deadline
+        on the port's clock. It must return in time: a late return is a late step."""
 
     # --- packets --------------------------------------------------------------------
 
@@ -319,6 +323,8 @@ class _RuntimeBase:
             self._deadline_ns = now
         self._dispatch(action)
         self._deadline_ns += self.cycle_ns
+        if self.slack_task is not None:
+            self.slack_task(self._deadline_ns)
         port.wait_until_ns(self._deadline_ns)
         state = self._observe()
         returned = port.now_ns()
@@ -359,6 +365,12 @@ class _RuntimeBase:
         """The episode is over: hold the arm still until the next reset."""
         self._hold()
         self._deadline_ns = None
+
+    def __getstate__(self) -> dict[str, object]:
+        """A snapshot (simulated time: checkpoints); the slack task is not part of it."""
+        state = dict(self.__dict__)
+        state["slack_task"] = None
+        return state
 
     # --- hooks ----------------------------------------------------------------------
 
@@ -433,6 +445,15 @@ class ConcurrentRuntime(_RuntimeBase):
         self._failure: BaseException | None = None
         self.environment_cycles = 0
         port.run_environment(self._environment_update)
+
+    def __getstate__(self) -> dict[str, object]:
+        state = super().__getstate__()
+        del state["_lock"]  # a lock is not state: a fresh one on restore
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
 
     # --- environment thread ---------------------------------------------------------
 

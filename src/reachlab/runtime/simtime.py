@@ -450,6 +450,13 @@ class SimulatedPort(RobotPort):
     def unavailable_reason(self) -> str:
         return f"simulated link {self.config.link}, clock at {self.clock.now_ns / 1e9:.3f} s"
 
+    def __getstate__(self) -> dict[str, Any]:
+        """A snapshot of the whole simulated world (controller, events, streams); an
+        open timing log stays with the original (the snapshot logs nothing)."""
+        state = dict(self.__dict__)
+        state["log"] = None
+        return state
+
     def close(self) -> None:
         self._update = None
         if self.log is not None:

@@ -252,15 +252,6 @@ class Controller:
         self._coulomb = np.asarray(self.spec.frictionloss, dtype=np.float64)
         self._torque_constants = np.asarray(config.torque_constants_nm_per_a, dtype=np.float64)
 
-        # Views into MuJoCo's arrays, looked up once (each attribute access builds a new
-        # numpy view). They stay valid: an MjData never reallocates its arrays.
-        self._qpos, self._qvel = self.data.qpos, self.data.qvel
-        self._act, self._ctrl = self.data.act, self.data.ctrl
-        self._actuator_force = self.data.actuator_force
-        self._id_qpos, self._id_qvel = self._id_data.qpos, self._id_data.qvel
-        self._id_qacc = self._id_data.qacc
-        self._inverse_torque = self._id_data.qfrc_inverse  # m_target, until the next cycle
-
         # Joint control constants (see _drive_physics), per joint.
         self._inv_kp = 1.0 / self._kp
         self._act_qd_gain = (self._viscous + self._kv) / self._kp
@@ -287,7 +278,7 @@ class Controller:
              -torque_unsaturated)
         )  # fmt: skip
         self._safety_ok = np.empty(60, dtype=bool)
-        self._safety_below, self._safety_above = self._safety_ok[:30], self._safety_ok[30:]
+        self._bind_views()
 
         # Motor currents (see "motor currents and heat" below).
         self._heat_interval_cycles = max(
@@ -331,6 +322,34 @@ class Controller:
         self._total_mass = float(self.model.body_subtreemass[0])
         self._gravity_reaction = np.array([0.0, 0.0, GRAVITY])
         self._settle_at(q0)  # hold the home pose against gravity from cycle 0
+
+    _VIEWS = (
+        "_qpos", "_qvel", "_act", "_ctrl", "_actuator_force", "_id_qpos", "_id_qvel",
+        "_id_qacc", "_inverse_torque", "_safety_below", "_safety_above",
+    )  # fmt: skip
+
+    def _bind_views(self) -> None:
+        """Views into MuJoCo's arrays, looked up once (each attribute access builds a new
+        numpy view). They stay valid: an MjData never reallocates its arrays."""
+        self._qpos, self._qvel = self.data.qpos, self.data.qvel
+        self._act, self._ctrl = self.data.act, self.data.ctrl
+        self._actuator_force = self.data.actuator_force
+        self._id_qpos, self._id_qvel = self._id_data.qpos, self._id_data.qvel
+        self._id_qacc = self._id_data.qacc
+        self._inverse_torque = self._id_data.qfrc_inverse  # m_target, until the next cycle
+        self._safety_below, self._safety_above = self._safety_ok[:30], self._safety_ok[30:]
+
+    def __getstate__(self) -> dict[str, object]:
+        """For snapshots (pickle): views would be pickled as detached copies, so they
+        are left out and bound again to the restored MuJoCo data."""
+        state = dict(self.__dict__)
+        for name in self._VIEWS:
+            del state[name]
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._bind_views()
 
     # --- time ---------------------------------------------------------------------
 

@@ -1,0 +1,1 @@
+"""Learners for UR5 Reacher: off-the-shelf algorithms with the study's settings."""

@@ -1,0 +1,627 @@
+"""Training runs: one learner on UR5 Reacher, results written as they happen, resumable.
+
+:func:`train` runs a learner (:mod:`reachlab.agents.learners`) on one setup and
+writes into its run directory:
+
+- ``config.json`` — the :class:`TrainConfig` (a resumed run reads it back);
+- ``episodes.csv`` — one row per finished episode, appended and flushed at once:
+  return, length, final distance, and the episode's timing (achieved cycle, observation
+  age, the agent's share of the cycle, overruns, protective stop, the wall time of
+  the learning update before it, per-step updates run in the slack);
+- ``tensorboard/`` — the learner's and our per-episode scalars;
+- ``checkpoints/`` — every ``checkpoint_episodes`` episodes, at an episode boundary
+  (after the update, for the on-policy learners): the model with its optimiser, every
+  random generator, the learner's rollout position and, in simulated time, the whole
+  simulated world; the last two are kept; each is written to a temporary directory
+  and renamed, so a kill leaves either the old or the new one whole;
+- ``model.zip``, ``summary.json`` and ``learning-curve.png`` at the end.
+
+``resume=True`` continues an interrupted run from its last checkpoint: episodes
+after the checkpoint are dropped from the CSV and run again. In simulated time the
+resumed run ends identical, bit for bit, to an uninterrupted one; in real time the
+robot's state cannot be restored and the run continues from a fresh reset.
+
+Real time: torch runs on one thread; the on-policy learners update between episodes
+(the batch is whole episodes) with the arm held still at the start pose; SAC's
+per-step update runs after the step's action was handed over, in the cycle's slack,
+and is skipped when the slack is too short for it (never delaying an action); the
+CSV says how much of each cycle it used.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import pickle
+import random
+import shutil
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from reachlab.agents.learners import (
+    LEARNERS,
+    STD_KINDS,
+    LearnerSettings,
+    learner_class,
+    make_learner,
+)
+
+EPISODE_COLUMNS = (
+    "episode", "steps", "experience_s", "return", "length", "final_distance_m",
+    "protective_stop", "achieved_cycle_ms_mean", "achieved_cycle_ms_max",
+    "observation_age_ms_p50", "observation_age_ms_max", "agent_ms_max", "overruns",
+    "update_before_s", "slack_updates", "slack_skipped", "slack_share_max", "wall_s",
+)  # fmt: skip
+CHECKPOINTS_KEPT = 2
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run: the setup (SPEC §4), the learner, the budget."""
+
+    dims: int = 2
+    robot: str = "sim"
+    host: str = "127.0.0.1"
+    clock: str | None = None
+    """``sim`` or ``real``; None: simulated time for the simulated UR5, else real."""
+    cycle_s: float = 0.04
+    control: str = "velocity"
+    reward: str = "linear"
+    runtime: str = "concurrent"
+    action_delay: str = "none"
+    actuation_delay: str = "none"
+    link: str = "wired"
+    episode_s: float = 4.0
+    learner: str = "trpo"
+    std: str = "network"
+    seed: int = 0
+    steps: int = 150_000
+    """Agent steps (150,000 at 40 ms = 100 minutes of agent experience)."""
+    batch_episodes: int = 20
+    checkpoint_episodes: int = 20
+    """Episodes between checkpoints (at an episode boundary after an update)."""
+
+    def __post_init__(self) -> None:
+        if self.learner not in LEARNERS:
+            raise ValueError(f"learner must be one of {LEARNERS}, got {self.learner!r}")
+        if self.std not in STD_KINDS:
+            raise ValueError(f"std must be one of {STD_KINDS}, got {self.std!r}")
+        for name in ("steps", "batch_episodes", "checkpoint_episodes"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"TrainConfig.{name} must be a positive int, got {value!r}")
+
+    @classmethod
+    def from_minutes(cls, minutes: float, **options: Any) -> TrainConfig:
+        """A run of ``minutes`` of agent experience at its action cycle."""
+        if not (math.isfinite(minutes) and minutes > 0):
+            raise ValueError(f"agent-experience minutes must be > 0, got {minutes}")
+        cycle_s = float(options.get("cycle_s", cls.cycle_s))
+        return cls(steps=max(1, round(minutes * 60.0 / cycle_s)), **options)
+
+    @property
+    def episode_steps(self) -> int:
+        return max(1, round(self.episode_s / self.cycle_s))
+
+    def env_options(self) -> dict[str, Any]:
+        options: dict[str, Any] = {
+            "dims": self.dims, "robot": self.robot, "cycle_s": self.cycle_s,
+            "control": self.control, "reward": self.reward, "runtime": self.runtime,
+            "action_delay": self.action_delay, "actuation_delay": self.actuation_delay,
+            "seed": self.seed, "episode_s": self.episode_s, "clock": self.clock,
+        }  # fmt: skip
+        if self.link != "wired":
+            options["link"] = self.link
+        if self.robot == "host":
+            options["host"] = self.host
+        return options
+
+    def learner_settings(self) -> LearnerSettings:
+        std = "parameter" if self.learner == "sac" else self.std
+        return LearnerSettings(
+            name=self.learner, seed=self.seed, episode_steps=self.episode_steps,
+            batch_episodes=self.batch_episodes, std=std,
+        )  # fmt: skip
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), indent=2)
+
+    @classmethod
+    def from_json(cls, text: str) -> TrainConfig:
+        data = json.loads(text)
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown training settings {unknown}; known: {sorted(known)}")
+        return cls(**data)
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    episodes: int
+    steps: int
+    wall_s: float
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+# --- the episode log ------------------------------------------------------------------
+
+
+class EpisodeLog:
+    """``episodes.csv``: a header, then one row per episode, each flushed as written."""
+
+    def __init__(self, path: Path, keep_rows: int | None = None) -> None:
+        self.path = path
+        rows: list[list[str]] = []
+        if keep_rows is not None and path.exists():
+            with path.open(newline="") as file:
+                reader = csv.reader(file)
+                header = next(reader, None)
+                rows = [row for row in reader if len(row) == len(EPISODE_COLUMNS)]
+            if header is not None and tuple(header) != EPISODE_COLUMNS:
+                raise ValueError(f"{path}: not an episodes file of this version")
+            rows = rows[:keep_rows]
+        self.rows = len(rows)
+        # Rewrite what is kept (a resume drops the episodes after its checkpoint).
+        temporary = path.with_name(path.name + ".tmp")
+        with temporary.open("w", newline="") as file:
+            writer = csv.writer(file, lineterminator="\n")
+            writer.writerow(EPISODE_COLUMNS)
+            writer.writerows(rows)
+        os.replace(temporary, path)
+        self._file = path.open("a", newline="")
+        self._writer = csv.writer(self._file, lineterminator="\n")
+
+    def append(self, row: dict[str, Any]) -> None:
+        self._writer.writerow([_cell(row[name]) for name in EPISODE_COLUMNS])
+        self._file.flush()
+        self.rows += 1
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def _cell(value: Any) -> str:
+    if isinstance(value, bool):
+        return str(int(value))
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+# --- callbacks ------------------------------------------------------------------------
+
+
+class _EpisodeStats:
+    """Per-step figures of the episode in progress."""
+
+    def __init__(self) -> None:
+        self.reset()
+
+    def reset(self) -> None:
+        self.total = 0.0
+        self.length = 0
+        self.cycles: list[float] = []
+        self.ages: list[float] = []
+        self.agent_max = 0.0
+        self.slack_updates = 0
+        self.slack_skipped = 0
+        self.slack_share_max = 0.0
+
+
+class SlackTrainer:
+    """SAC's per-step update, run in the step's slack (see the module docstring)."""
+
+    MARGIN = 1.5
+    """Run only if the slack is this many times the update's typical duration."""
+
+    def __init__(self, model: Any, cycle_s: float, real_time: bool) -> None:
+        self.model = model
+        self.cycle_ns = round(cycle_s * 1e9)
+        self.real_time = real_time
+        self.typical_ns = 0.0
+        self.stats: _EpisodeStats | None = None
+
+    def __call__(self, deadline_ns: int) -> None:
+        model, stats = self.model, self.stats
+        if model.num_timesteps < model.learning_starts or model.replay_buffer.size() == 0:
+            return
+        if self.real_time:
+            slack = deadline_ns - time.monotonic_ns()
+            if slack < self.MARGIN * self.typical_ns:
+                if stats is not None:
+                    stats.slack_skipped += 1
+                return
+        started = time.monotonic_ns()
+        model.train(gradient_steps=1, batch_size=model.batch_size)
+        used = time.monotonic_ns() - started
+        self.typical_ns = used if self.typical_ns == 0 else 0.9 * self.typical_ns + 0.1 * used
+        if stats is not None:
+            stats.slack_updates += 1
+            stats.slack_share_max = max(stats.slack_share_max, used / self.cycle_ns)
+
+
+def _training_callback(
+    config: TrainConfig,
+    run_dir: Path,
+    log: EpisodeLog,
+    episode_offset: int,
+    progress: Callable[[int, float, float], None] | None,
+    get_env: Callable[[], Any],
+    slack: SlackTrainer | None,
+    started_wall: float,
+) -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class TrainingCallback(BaseCallback):
+        def __init__(self) -> None:
+            super().__init__()
+            self.stats = _EpisodeStats()
+            self.episodes = episode_offset
+            self.recent: deque[float] = deque(maxlen=20)
+            self.update_started: float | None = None
+            self.update_before_s = 0.0
+            self.checkpointed_at = episode_offset
+            self.episode_started = time.perf_counter()
+            if slack is not None:
+                slack.stats = self.stats
+
+        def _on_rollout_end(self) -> None:
+            self.update_started = time.perf_counter()
+
+        def _on_rollout_start(self) -> None:
+            if self.update_started is not None:
+                self.update_before_s += time.perf_counter() - self.update_started
+                self.update_started = None
+            at_boundary = bool(self.model._last_episode_starts[0])
+            due = self.episodes - self.checkpointed_at >= config.checkpoint_episodes
+            if at_boundary and due and self.episodes < _total_episodes(config):
+                write_checkpoint(run_dir, self.model, get_env(), self.episodes, log.rows, config)
+                self.checkpointed_at = self.episodes
+
+        def _on_step(self) -> bool:
+            info = self.locals["infos"][0]
+            stats = self.stats
+            stats.total += float(self.locals["rewards"][0])
+            stats.length += 1
+            if stats.length > 1:
+                stats.cycles.append(info["achieved_cycle_s"])
+            stats.ages.append(info["observation_age_s"])
+            stats.agent_max = max(stats.agent_max, info["agent_time_s"])
+            if self.locals["dones"][0]:
+                self._episode_done(info)
+            return True
+
+        def _episode_done(self, info: dict[str, Any]) -> None:
+            stats = self.stats
+            cycles_ms = np.asarray(stats.cycles or [config.cycle_s]) * 1e3
+            ages_ms = np.asarray(stats.ages) * 1e3
+            now = time.perf_counter()
+            row = {
+                "episode": self.episodes,
+                "steps": self.num_timesteps,
+                "experience_s": self.num_timesteps * config.cycle_s,
+                "return": stats.total,
+                "length": stats.length,
+                "final_distance_m": float(info["distance"]),
+                "protective_stop": bool(info["protective_stop"]),
+                "achieved_cycle_ms_mean": float(cycles_ms.mean()),
+                "achieved_cycle_ms_max": float(cycles_ms.max()),
+                "observation_age_ms_p50": float(np.median(ages_ms)),
+                "observation_age_ms_max": float(ages_ms.max()),
+                "agent_ms_max": stats.agent_max * 1e3,
+                "overruns": int(info["overruns"]),
+                "update_before_s": self.update_before_s,
+                "slack_updates": stats.slack_updates,
+                "slack_skipped": stats.slack_skipped,
+                "slack_share_max": stats.slack_share_max,
+                "wall_s": now - started_wall,
+            }
+            log.append(row)
+            self.logger.record("episode/return", stats.total)
+            self.logger.record("episode/final_distance_m", row["final_distance_m"])
+            self.logger.record("episode/achieved_cycle_ms_max", row["achieved_cycle_ms_max"])
+            self.logger.record("episode/update_before_s", self.update_before_s)
+            self.logger.dump(self.num_timesteps)
+            self.recent.append(stats.total)
+            self.episodes += 1
+            self.update_before_s = 0.0
+            stats.reset()
+            if progress is not None:
+                progress(self.num_timesteps, row["return"], float(np.mean(self.recent)))
+
+    return TrainingCallback()
+
+
+def _total_episodes(config: TrainConfig) -> int:
+    return math.ceil(config.steps / config.episode_steps)
+
+
+# --- checkpoints ----------------------------------------------------------------------
+
+
+def _checkpoints(run_dir: Path) -> list[Path]:
+    root = run_dir / "checkpoints"
+    if not root.exists():
+        return []
+    return sorted(p for p in root.iterdir() if p.is_dir() and (p / "complete").exists())
+
+
+def write_checkpoint(
+    run_dir: Path, model: Any, env: Any, episodes: int, rows: int, config: TrainConfig
+) -> Path:
+    """Everything a resumed run needs, written whole or not at all."""
+    root = run_dir / "checkpoints"
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / f"episode-{episodes:07d}"
+    temporary = root / f".tmp-episode-{episodes:07d}"
+    if temporary.exists():
+        shutil.rmtree(temporary)
+    temporary.mkdir()
+    model.save(temporary / "model.zip")
+    if config.learner == "sac":
+        model.save_replay_buffer(temporary / "replay_buffer.pkl")
+    state = {
+        "episodes": episodes,
+        "rows": rows,
+        "num_timesteps": model.num_timesteps,
+        "episode_num": model._episode_num,
+        "n_updates": getattr(model, "_n_updates", 0),
+        "last_obs": model._last_obs,
+        "last_episode_starts": model._last_episode_starts,
+        "last_original_obs": getattr(model, "_last_original_obs", None),
+        "torch_rng": torch.get_rng_state(),
+        "numpy_rng": np.random.get_state(),  # noqa: NPY002  (SB3 draws from it)
+        "python_rng": random.getstate(),
+        "action_space_rng": model.action_space.np_random.bit_generator.state,
+        "env": env.snapshot() if env.clock == "sim" else None,
+    }
+    with (temporary / "state.pkl").open("wb") as file:
+        pickle.dump(state, file, protocol=pickle.HIGHEST_PROTOCOL)
+    (temporary / "complete").write_text("ok\n")
+    if final.exists():
+        shutil.rmtree(final)
+    os.replace(temporary, final)
+    for old in _checkpoints(run_dir)[:-CHECKPOINTS_KEPT]:
+        shutil.rmtree(old)
+    return final
+
+
+# --- the run --------------------------------------------------------------------------
+
+
+def train(
+    config: TrainConfig,
+    run_dir: str | Path,
+    *,
+    resume: bool = False,
+    progress: Callable[[int, float, float], None] | None = None,
+) -> TrainResult:
+    """Run (or, with ``resume``, continue) one training run into ``run_dir``.
+
+    ``progress(steps, latest_return, average_return)`` is called after each episode.
+    """
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from reachlab.env import UR5ReacherEnv
+
+    run_dir = Path(run_dir)
+    config_path = run_dir / "config.json"
+    checkpoint: Path | None = None
+    if resume:
+        if not config_path.exists():
+            raise FileNotFoundError(f"{run_dir} holds no training run to resume (no config.json)")
+        config = TrainConfig.from_json(config_path.read_text())
+        found = _checkpoints(run_dir)
+        checkpoint = found[-1] if found else None
+    else:
+        if config_path.exists():
+            raise FileExistsError(
+                f"{run_dir} already holds a training run; resume it or choose another folder"
+            )
+        run_dir.mkdir(parents=True, exist_ok=True)
+        _write_text_atomically(config_path, config.to_json())
+    torch.set_num_threads(1)
+
+    state: dict[str, Any] | None = None
+    if checkpoint is not None:
+        with (checkpoint / "state.pkl").open("rb") as file:
+            state = pickle.load(file)
+    env = (
+        UR5ReacherEnv.restore(state["env"])
+        if state is not None and state["env"] is not None
+        else UR5ReacherEnv(**config.env_options())
+    )
+    vec_env = DummyVecEnv([lambda: env])
+    tensorboard = str(run_dir / "tensorboard")
+    if state is None:
+        model = make_learner(config.learner_settings(), vec_env, tensorboard)
+    else:
+        assert checkpoint is not None
+        model = learner_class(config.learner).load(
+            checkpoint / "model.zip", env=vec_env, device="cpu", tensorboard_log=tensorboard
+        )
+        if config.learner == "sac":
+            model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
+        model.num_timesteps = state["num_timesteps"]
+        model._episode_num = state["episode_num"]
+        if hasattr(model, "_n_updates"):
+            model._n_updates = state["n_updates"]
+        if state["env"] is not None:
+            model._last_obs = state["last_obs"]
+            model._last_episode_starts = state["last_episode_starts"]
+            model._last_original_obs = state["last_original_obs"]
+        torch.set_rng_state(state["torch_rng"])
+        np.random.set_state(state["numpy_rng"])  # noqa: NPY002
+        random.setstate(state["python_rng"])
+        model.action_space.np_random.bit_generator.state = state["action_space_rng"]
+
+    log = EpisodeLog(run_dir / "episodes.csv", keep_rows=state["rows"] if state else None)
+    episodes_done = state["episodes"] if state else 0
+    real_time = env.clock == "real"
+    slack = None
+    if config.learner == "sac":
+        # The per-step update runs in the step's slack, not after the step returns.
+        slack = SlackTrainer(model, config.cycle_s, real_time)
+        model.gradient_steps = 0
+        env.runtime.slack_task = slack
+    started = time.perf_counter()
+    callback = _training_callback(
+        config, run_dir, log, episodes_done, progress, lambda: env, slack, started
+    )
+    try:
+        remaining = config.steps - model.num_timesteps
+        if remaining > 0:
+            model.learn(
+                remaining,
+                callback=callback,
+                reset_num_timesteps=state is None,
+                tb_log_name=config.learner,
+            )
+        model.save(run_dir / "model.zip")
+    finally:
+        log.close()
+        vec_env.close()
+    wall_s = time.perf_counter() - started
+    summary = summarize_run(run_dir, config, wall_s)
+    return TrainResult(run_dir, int(summary["episodes"]), model.num_timesteps, wall_s, summary)
+
+
+def summarize_run(run_dir: Path, config: TrainConfig, wall_s: float) -> dict[str, Any]:
+    """``summary.json`` and ``learning-curve.png`` from the run's episodes."""
+    from reachlab.analysis.curves import (
+        learning_curve,
+        plot_learning_curves,
+        read_episodes,
+        summary_row,
+    )
+
+    table = read_episodes(run_dir / "episodes.csv")
+    figures = summary_row(table, last=20)
+    summary = {
+        "episodes": len(table),
+        "steps": int(table.steps[-1]),
+        "first_20_average_return": figures["return_first_mean"],
+        "last_20_average_return": figures["return_last_mean"],
+        "last_20_final_distance_cm": figures["final_distance_cm_mean"],
+        "wall_s": wall_s,
+        "config": dataclasses.asdict(config),
+    }
+    _write_text_atomically(run_dir / "summary.json", json.dumps(summary, indent=2))
+    if len(table) >= 2:
+        curve = learning_curve([table], x="experience_s")
+        plot_learning_curves(
+            {f"{config.learner.upper()} seed {config.seed}": curve},
+            run_dir / "learning-curve.png",
+            title=f"UR5 Reacher {config.dims}D, {1000 * config.cycle_s:g} ms, {config.control}",
+            x_label="agent experience (minutes)",
+        )
+    return summary
+
+
+def _write_text_atomically(path: Path, text: str) -> None:
+    temporary = path.with_name(path.name + ".tmp")
+    temporary.write_text(text + "\n")
+    os.replace(temporary, path)
+
+
+__all__ = [
+    "EPISODE_COLUMNS",
+    "EpisodeLog",
+    "EvaluationResult",
+    "SlackTrainer",
+    "TrainConfig",
+    "TrainResult",
+    "evaluate",
+    "summarize_run",
+    "train",
+    "write_checkpoint",
+]
+
+
+# --- evaluation -----------------------------------------------------------------------
+
+EVALUATION_SEED_OFFSET = 10_000
+"""Evaluation draws its targets from trial seed + this: targets training never saw."""
+
+
+@dataclass
+class EvaluationResult:
+    returns: list[float]
+    final_distances_m: list[float]
+
+    @property
+    def mean_return(self) -> float:
+        return float(np.mean(self.returns))
+
+    @property
+    def mean_final_distance_cm(self) -> float:
+        return float(100 * np.mean(self.final_distances_m))
+
+    def report(self) -> str:
+        within = sum(d < 0.02 for d in self.final_distances_m)
+        return (
+            f"{len(self.returns)} episodes: mean return {self.mean_return:.2f}, "
+            f"mean final distance {self.mean_final_distance_cm:.2f} cm "
+            f"({within} of {len(self.returns)} within 2 cm)"
+        )
+
+
+def evaluate(
+    run_dir: str | Path,
+    episodes: int = 10,
+    *,
+    seed: int | None = None,
+    deterministic: bool = True,
+    clock: str | None = None,
+) -> EvaluationResult:
+    """Run a trained policy (``model.zip``, else the last checkpoint) for ``episodes``
+    episodes on fresh targets and report returns and final distances."""
+    from reachlab.env import UR5ReacherEnv
+
+    run_dir = Path(run_dir)
+    config_path = run_dir / "config.json"
+    if not config_path.exists():
+        raise FileNotFoundError(f"{run_dir} holds no training run (no config.json)")
+    config = TrainConfig.from_json(config_path.read_text())
+    model_path = run_dir / "model.zip"
+    if not model_path.exists():
+        found = _checkpoints(run_dir)
+        if not found:
+            raise FileNotFoundError(f"{run_dir} has no model.zip and no checkpoint yet")
+        model_path = found[-1] / "model.zip"
+    if episodes < 1:
+        raise ValueError(f"episodes must be at least 1, got {episodes}")
+    torch.set_num_threads(1)
+    model = learner_class(config.learner).load(model_path, device="cpu")
+    options = config.env_options()
+    options["seed"] = config.seed + EVALUATION_SEED_OFFSET if seed is None else seed
+    if clock is not None:
+        options["clock"] = clock
+    env = UR5ReacherEnv(**options)
+    returns, distances = [], []
+    try:
+        for _ in range(episodes):
+            observation, _ = env.reset()
+            total, done, info = 0.0, False, {}
+            while not done:
+                action, _ = model.predict(observation, deterministic=deterministic)
+                observation, reward, terminated, truncated, info = env.step(action)
+                total += float(reward)
+                done = terminated or truncated
+            returns.append(total)
+            distances.append(float(info["distance"]))
+    finally:
+        env.close()
+    return EvaluationResult(returns, distances)

@@ -1,0 +1,197 @@
+"""Training runs: seeds, the episode log, checkpoints and resume, evaluation, real time."""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from reachlab.agents.learners import LearnerSettings, make_learner
+from reachlab.agents.training import (
+    EPISODE_COLUMNS,
+    EpisodeLog,
+    TrainConfig,
+    evaluate,
+    train,
+)
+from reachlab.env import UR5ReacherEnv
+
+SMALL = {"batch_episodes": 2, "checkpoint_episodes": 2, "std": "parameter"}
+WALL_CLOCK_COLUMNS = ("wall_s", "update_before_s")
+
+
+def episode_rows(run: Path) -> list[dict[str, str]]:
+    with (run / "episodes.csv").open() as file:
+        rows = list(csv.DictReader(file))
+    return [{k: v for k, v in row.items() if k not in WALL_CLOCK_COLUMNS} for row in rows]
+
+
+def learner_for(seed: int, **env_options: object):  # type: ignore[no-untyped-def]
+    env = UR5ReacherEnv(seed=seed, **env_options)  # type: ignore[arg-type]
+    episode_steps = env.max_steps
+    settings = LearnerSettings(seed=seed, episode_steps=episode_steps)
+    model = make_learner(settings, DummyVecEnv([lambda: env]))
+    return model, env
+
+
+# --- seeds ----------------------------------------------------------------------------
+
+
+def test_initial_networks_and_exploration_are_the_same_across_setups_not_seeds() -> None:
+    setups = [{}, {"cycle_s": 0.08}, {"control": "position"}, {"action_delay": "exponential:0.08"}]
+    weights, draws = [], []
+    observation = torch.zeros((1, 8))
+    for options in setups:
+        model, env = learner_for(3, **options)
+        weights.append({k: v.clone() for k, v in model.policy.state_dict().items()})
+        with torch.no_grad():
+            draws.append(model.policy.get_distribution(observation).sample())
+        env.close()
+    for other in weights[1:]:
+        assert other.keys() == weights[0].keys()
+        assert all(torch.equal(other[k], weights[0][k]) for k in other)
+    for other in draws[1:]:
+        assert torch.equal(other, draws[0])
+    model, env = learner_for(4)
+    env.close()
+    assert not all(torch.equal(model.policy.state_dict()[k], weights[0][k]) for k in weights[0])
+
+
+# --- configuration and the episode log ------------------------------------------------
+
+
+def test_train_config_round_trips_and_validates() -> None:
+    config = TrainConfig.from_minutes(10, cycle_s=0.08, learner="ppo", seed=2)
+    assert config.steps == 7500
+    assert TrainConfig.from_json(config.to_json()) == config
+    with pytest.raises(ValueError, match="learner must be one of"):
+        TrainConfig(learner="dqn")
+    with pytest.raises(ValueError, match="steps must be a positive int"):
+        TrainConfig(steps=0)
+    with pytest.raises(ValueError, match="unknown training settings"):
+        TrainConfig.from_json('{"steps": 5, "colour": "blue"}')
+
+
+def test_the_episode_log_keeps_whole_rows_and_drops_the_rest_on_resume(tmp_path: Path) -> None:
+    path = tmp_path / "episodes.csv"
+    log = EpisodeLog(path)
+    for i in range(5):
+        log.append({name: i for name in EPISODE_COLUMNS})
+    log.close()
+    with path.open("a") as file:
+        file.write("5,500,20.0")  # a kill mid-write
+    resumed = EpisodeLog(path, keep_rows=3)
+    resumed.append({name: 9 for name in EPISODE_COLUMNS})
+    resumed.close()
+    with path.open() as file:
+        rows = list(csv.reader(file))
+    assert rows[0] == list(EPISODE_COLUMNS)
+    assert [row[0] for row in rows[1:]] == ["0", "1", "2", "9"]
+
+
+def test_a_run_folder_is_never_overwritten(tmp_path: Path) -> None:
+    config = TrainConfig(steps=200, **SMALL)
+    train(config, tmp_path / "run")
+    with pytest.raises(FileExistsError, match="already holds a training run"):
+        train(config, tmp_path / "run")
+    with pytest.raises(FileNotFoundError, match="no training run to resume"):
+        train(config, tmp_path / "nothing", resume=True)
+
+
+# --- a run, its results, resume --------------------------------------------------------
+
+
+def test_a_run_writes_episodes_summary_curve_and_model_and_evaluates(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    progress = []
+    result = train(TrainConfig(steps=1000, **SMALL), run, progress=lambda *a: progress.append(a))
+    assert result.episodes == 10 and result.steps == 1000
+    assert len(progress) == 10 and progress[-1][0] == 1000
+    rows = episode_rows(run)
+    assert [int(r["episode"]) for r in rows] == list(range(10))
+    assert all(float(r["achieved_cycle_ms_max"]) == pytest.approx(40.0) for r in rows)
+    for name in ("summary.json", "learning-curve.png", "model.zip", "config.json"):
+        assert (run / name).stat().st_size > 0
+    assert any((run / "tensorboard").rglob("events.out.tfevents*"))
+    assert len(list((run / "checkpoints").iterdir())) == 2  # the last two are kept
+    evaluation = evaluate(run, episodes=2)
+    assert len(evaluation.returns) == 2 and evaluation.mean_final_distance_cm > 0
+    assert "mean final distance" in evaluation.report()
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "reachlab", *args]
+
+
+def test_a_killed_run_resumes_to_the_same_result_as_an_uninterrupted_one(tmp_path: Path) -> None:
+    options = ["--steps", "3000", "--batch-episodes", "2", "--checkpoint-episodes", "2",
+               "--std", "parameter"]  # fmt: skip
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    subprocess.run(_cli("train", *options, "--out", str(whole)), check=True, capture_output=True)
+    process = subprocess.Popen(
+        _cli("train", *options, "--out", str(killed)),
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    deadline = time.monotonic() + 120
+    while not (killed / "checkpoints" / "episode-0000010").exists():
+        assert process.poll() is None, "the run ended before it could be killed"
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    time.sleep(0.3)  # into the next episodes, past the checkpoint
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    assert not (killed / "model.zip").exists()
+    subprocess.run(_cli("train", "--resume", "--out", str(killed)), check=True, capture_output=True)
+    assert episode_rows(killed) == episode_rows(whole)
+    assert len(episode_rows(whole)) == 30
+    from sb3_contrib import TRPO
+
+    a = TRPO.load(whole / "model.zip").policy.state_dict()
+    b = TRPO.load(killed / "model.zip").policy.state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_cli_errors_are_clear() -> None:
+    done = subprocess.run(_cli("train", "--learner", "dqn"), capture_output=True, text=True)
+    assert done.returncode == 2 and "learner must be one of" in done.stderr
+    done = subprocess.run(_cli("evaluate", "/nonexistent-run"), capture_output=True, text=True)
+    assert done.returncode == 2 and "no training run" in done.stderr
+
+
+def test_sac_updates_run_in_the_slack_of_each_step(tmp_path: Path) -> None:
+    config = TrainConfig(learner="sac", steps=1500, checkpoint_episodes=5)
+    train(config, tmp_path / "sac")
+    rows = episode_rows(tmp_path / "sac")
+    # SAC starts learning after 1,000 random steps; from then one update per step.
+    assert int(rows[-1]["slack_updates"]) == 100
+    assert int(rows[0]["slack_updates"]) == 0
+    assert float(rows[-1]["slack_share_max"]) > 0
+
+
+# --- real time ------------------------------------------------------------------------
+
+
+@pytest.mark.realtime
+def test_a_short_real_time_run_records_its_timing_and_updates_never_cut_an_episode(
+    tmp_path: Path,
+) -> None:
+    config = TrainConfig(clock="real", steps=800, batch_episodes=4, checkpoint_episodes=4)
+    result = train(config, tmp_path / "real")
+    assert result.episodes == 8
+    with (tmp_path / "real" / "episodes.csv").open() as file:
+        rows = list(csv.DictReader(file))
+    assert all(int(r["overruns"]) == 0 for r in rows)
+    assert all(int(r["length"]) == 100 for r in rows)
+    # The update after each batch of 4 happened before the next episode started.
+    assert float(rows[4]["update_before_s"]) > 0.0
+    assert all(float(r["achieved_cycle_ms_max"]) < 48.0 for r in rows), rows
+    assert np.isfinite([float(r["return"]) for r in rows]).all()
