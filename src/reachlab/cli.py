@@ -202,7 +202,7 @@ def measure_interarrival(
 @app.command()
 def train(
     dims: int = typer.Option(2, help="UR5 Reacher 2D or 6D."),
-    cycle: float = typer.Option(0.04, help="Action cycle time in seconds (0.008, 0.04, 0.08, 0.16)."),
+    cycle: float = typer.Option(0.04, help="Action cycle time in seconds (0.008 to 0.16)."),
     control: str = typer.Option("velocity", help="velocity, position or direct_position."),
     reward: str = typer.Option("linear", help="linear or precision."),
     runtime: str = typer.Option("concurrent", help="concurrent or sequential."),
