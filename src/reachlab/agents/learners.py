@@ -9,8 +9,8 @@ vectorised UR5 Reacher environment with documented defaults:
   and standard deviation are both networks of two hidden layers of 64 (tanh), a
   critic of two hidden layers of 64. GAE λ 0.97 and 10 critic epochs of 16
   minibatches (125 steps at 40 ms) at learning rate 1e-3 (sb3-contrib's critic
-  settings; the study names no value for them). ``std="parameter"`` swaps in a state-independent standard
-  deviation (SB3's stock ``MlpPolicy``).
+  settings; the study names no value for them). ``std="parameter"`` swaps in a
+  state-independent standard deviation (SB3's stock ``MlpPolicy``).
 - ``ppo``: the same batch, discount and networks; clip 0.2, 10 epochs of 32 minibatches
   (62 steps at 40 ms), learning rate 3e-4 (SB3's defaults).
 - ``sac``: discount 0.995, a replay buffer of 10^6, 1,000 random steps first, one
