@@ -305,6 +305,120 @@ def evaluate(
     typer.echo(result.report())
 
 
+@app.command()
+def experiment(
+    name: str = typer.Argument(..., help="A built-in study (see --list) or a study file."),
+    trials: int = typer.Option(5, min=1, help="Trials per setup; trial i uses seed i."),
+    clock: str = typer.Option(None, help="sim or real (default: sim for the simulated UR5)."),
+    host: str = typer.Option(None, help="A real UR5's address (real time, one trial at a time)."),
+    backend: str = typer.Option("local", help="local (process pool) or ray."),
+    workers: int = typer.Option(None, min=1, help="Trials at once (default: CPU count)."),
+    address: str = typer.Option(None, help="Join this Ray cluster (with --backend ray)."),
+    out: Path = typer.Option(None, help="Study folder (default: studies/<name>)."),
+    minutes: float = typer.Option(None, help="Agent-experience minutes per trial (reduced)."),
+    steps: int = typer.Option(None, min=1, help="Agent steps per trial (a tiny study)."),
+    batch_episodes: int = typer.Option(None, min=1, help="Episodes per batch (a tiny study)."),
+    list_studies: bool = typer.Option(False, "--list", help="List the built-in studies."),
+) -> None:
+    """Run a study: every setup for every trial; re-running resumes; then the figures."""
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    from reachlab.experiments.results import make_figures
+    from reachlab.experiments.runner import StudyPlan, run_study
+    from reachlab.experiments.setups import built_in_studies, load_study
+
+    console = Console()
+    if list_studies:
+        for study_name in built_in_studies():
+            study = load_study(study_name)
+            labels = ", ".join(s.label for s in study.setups)
+            console.print(f"{study_name:22s} {study.description} [{labels}]", markup=False)
+        return
+    try:
+        study = load_study(name)
+        plan = StudyPlan(
+            study, out or Path("studies") / study.name, trials=trials, clock=clock,
+            host=host, minutes=minutes, steps=steps, batch_episodes=batch_episodes,
+        )  # fmt: skip
+        columns = (
+            TextColumn("[bold]{task.description}"), BarColumn(bar_width=20),
+            TextColumn("{task.fields[trials]} trials · {task.completed:.0f} steps"),
+            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+        )  # fmt: skip
+        with Progress(*columns, console=console) as bar:
+            task = bar.add_task(study.name, total=1, trials="—")
+
+            def show(done: int, total: int, steps_done: int, steps_total: int) -> None:
+                bar.update(task, completed=steps_done, total=steps_total, trials=f"{done}/{total}")
+
+            outcome = run_study(
+                plan, backend=backend, workers=workers, address=address, progress=show
+            )
+        rows = make_figures(plan.out_dir, study)
+    except (ValueError, FileNotFoundError) as error:
+        typer.echo(f"reachlab experiment: {error}", err=True)
+        raise typer.Exit(code=2) from error
+    console.print(
+        f"{len(outcome.ran)} trials run, {len(outcome.skipped)} already finished, "
+        f"{outcome.wall_s / 60:.1f} min"
+    )
+    console.print((plan.out_dir / "summary.md").read_text(), markup=False)
+    console.print(f"figures: {plan.out_dir}/learning-curves.png, learning-curves-steps.png")
+    del rows
+
+
+@app.command()
+def plot(
+    out: Path = typer.Argument(..., help="A study folder (from reachlab experiment)."),
+) -> None:
+    """Draw a study's figures and tables again from its finished trials."""
+    import json
+
+    from reachlab.experiments.results import make_figures
+    from reachlab.experiments.setups import load_study
+
+    try:
+        described = json.loads((out / "study.json").read_text())
+        source = described["source"]
+        study = load_study(described["study"] if source.startswith("built-in") else source)
+        make_figures(out, study)
+    except (ValueError, FileNotFoundError, KeyError) as error:
+        typer.echo(f"reachlab plot: {error}", err=True)
+        raise typer.Exit(code=2) from error
+    typer.echo(f"wrote {out}/learning-curves.png, learning-curves-steps.png, summary.md/.csv")
+
+
+@measure_app.command("xcorr")
+def measure_xcorr(
+    packets: int = typer.Option(5000, min=100, help="Packets per control."),
+    seed: int = typer.Option(0, min=0, help="Seed of the random agent and the targets."),
+    clock: str = typer.Option("sim", help="sim or real (the simulated UR5 over TCP)."),
+    max_shift: int = typer.Option(20, min=1, help="Largest shift, in packets."),
+    joint: int = typer.Option(1, help="Robot joint: 1 shoulder or 2 elbow."),
+    out: Path = typer.Option(".", help="Directory for the CSVs and the PNG."),
+) -> None:
+    """A random agent at 8 ms, velocity and position control: cross-correlation of the
+    actions with target acceleration, target torque and measured current (SPEC §6)."""
+    from reachlab.analysis.xcorr import describe, measure
+
+    try:
+        table = measure(
+            out, packets=packets, seed=seed, clock=clock, max_shift=max_shift, joint=joint
+        )
+    except ValueError as error:
+        typer.echo(f"reachlab measure xcorr: {error}", err=True)
+        raise typer.Exit(code=2) from error
+    typer.echo(describe(table))
+    typer.echo(f"wrote {out}/xcorr.csv, xcorr-velocity.csv, xcorr-position.csv, xcorr.png")
+
+
 @measure_app.command("agreement")
 def measure_agreement(
     episodes: int = typer.Option(5, min=1, help="Episodes in each clock."),

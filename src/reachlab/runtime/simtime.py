@@ -268,6 +268,12 @@ class SimulatedPort(RobotPort):
         self._deferred: tuple[bool, bool, int] | None = None
         self.commands_sent = 0
         self.watchdog_stops = 0
+        self.packet_tap: Callable[[np.ndarray], None] | None = None
+        """Called at the end of every controller cycle with that cycle's packet as a wire
+        record (:meth:`Controller.packet_record`, reused by the controller: copy what
+        you keep), on the scheduler's clock (``clock.now_ns`` is the packet's emission).
+        None (the default): packets are not filled, which keeps cycles cheap. A
+        snapshot pickles the tap with the port: unset it first if it does not pickle."""
         self.log: TimingLogWriter | None = None
         if config.timing_log_dir:
             self.log = TimingLogWriter(
@@ -299,6 +305,8 @@ class SimulatedPort(RobotPort):
         now = self.clock.now_ns
         arrival = now if self._wired else self._downlink.arrival_ns(now)
         self.clock.at(arrival, self._packet_arrives, packet)
+        if self.packet_tap is not None:
+            self.packet_tap(self.controller.packet_record())
 
     def _packet_arrives(self, packet: tuple[Any, ...]) -> None:
         """The driver's sensor thread receives a packet."""

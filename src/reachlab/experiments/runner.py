@@ -1,0 +1,275 @@
+"""Running a study: every setup × trial, on a local process pool or a Ray cluster, resumable.
+
+Trial *i* of every setup uses trial seed *i* (so the same initial networks and the same
+target sequence in every setup, SPEC §5) and runs in its own folder,
+``OUT/<setup>/trial-<i>/``, a training run of :mod:`reachlab.agents.training`. A
+trial with a ``summary.json`` is finished and skipped when the study runs again; an
+unfinished one resumes from its last checkpoint (in simulated time, to exactly the
+result it would have had). So a study interrupted at any point resumes by running
+the same command again.
+
+Backends: ``local`` runs trials in a pool of spawned processes (no Ray needed);
+``ray`` runs each trial as a Ray task, on a local Ray instance or, with ``address``,
+on an existing cluster, declaring one CPU per trial in simulated time and two in real
+time. A Ray task sends its results back (the trial's files, a few hundred kB), so
+they land in ``OUT`` whichever machine ran it. In simulated time both backends give
+identical results.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from reachlab.agents.training import TrainConfig, train
+from reachlab.experiments.setups import Setup, Study
+
+BACKENDS = ("local", "ray")
+RESULT_FILES = ("config.json", "episodes.csv", "summary.json", "learning-curve.png")
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One trial of one setup: where it runs and what it runs."""
+
+    setup: Setup
+    seed: int
+    config: TrainConfig
+    run_dir: Path
+
+    @property
+    def finished(self) -> bool:
+        return (self.run_dir / "summary.json").exists()
+
+
+@dataclass(frozen=True)
+class StudyPlan:
+    """A study with its scale: how many trials, which clock, how long each trial is."""
+
+    study: Study
+    out_dir: Path
+    trials: int = 5
+    clock: str | None = None
+    host: str | None = None
+    minutes: float | None = None
+    """Agent-experience minutes per trial instead of the study's own (reduced scale)."""
+    steps: int | None = None
+    """Agent steps per trial instead of minutes (a tiny study, e.g. in CI)."""
+    batch_episodes: int | None = None
+    """Episodes per on-policy batch instead of 20 (a tiny study)."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.trials, bool) or not isinstance(self.trials, int) or self.trials < 1:
+            raise ValueError(f"trials must be a positive integer, got {self.trials!r}")
+
+    def trial_list(self) -> list[Trial]:
+        minutes = self.minutes if self.minutes is not None else self.study.minutes
+        trials = []
+        for seed in range(self.trials):
+            for setup in self.study.setups:
+                if self.batch_episodes is not None:
+                    setup = Setup(
+                        setup.label,
+                        {**setup.options, "batch_episodes": self.batch_episodes},
+                    )
+                config = setup.train_config(
+                    seed, minutes, clock=self.clock, host=self.host, steps=self.steps
+                )
+                trials.append(
+                    Trial(setup, seed, config, self.out_dir / setup.slug / f"trial-{seed}")
+                )
+        return trials
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "study": self.study.name, "version": self.study.version,
+            "source": self.study.source, "trials": self.trials, "clock": self.clock,
+            "host": self.host, "minutes": self.minutes, "steps": self.steps,
+            "batch_episodes": self.batch_episodes,
+            "setups": [s.label for s in self.study.setups],
+        }  # fmt: skip
+
+
+@dataclass
+class StudyOutcome:
+    plan: StudyPlan
+    ran: list[Trial] = field(default_factory=list)
+    skipped: list[Trial] = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+# --- one trial, in a worker -------------------------------------------------------------
+
+
+def run_trial(config_json: str, run_dir: str) -> dict[str, bytes]:
+    """Run (or resume) one trial into ``run_dir`` and return its result files.
+
+    A top-level function so that process pools and Ray can ship it to a worker.
+    """
+    config = TrainConfig.from_json(config_json)
+    directory = Path(run_dir)
+    resume = (directory / "config.json").exists()
+    train(config, directory, resume=resume)
+    # (A trial of a single episode has no learning curve.)
+    return {
+        name: (directory / name).read_bytes()
+        for name in RESULT_FILES
+        if (directory / name).exists()
+    }
+
+
+def _store_results(run_dir: Path, files: dict[str, bytes]) -> None:
+    """Write a trial's result files (from a worker, maybe another machine), atomically;
+    ``summary.json`` last, since it marks the trial finished."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for name in sorted(files, key=lambda n: n == "summary.json"):
+        target = run_dir / name
+        if target.exists() and target.read_bytes() == files[name]:
+            continue
+        handle, temporary = tempfile.mkstemp(dir=run_dir, prefix=f".{name}.")
+        with os.fdopen(handle, "wb") as file:
+            file.write(files[name])
+        os.replace(temporary, target)
+
+
+# --- the study --------------------------------------------------------------------------
+
+
+def run_study(
+    plan: StudyPlan,
+    *,
+    backend: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    progress: Callable[[int, int, int, int], None] | None = None,
+) -> StudyOutcome:
+    """Run every unfinished trial of ``plan``; ``progress(trials_done, trials_total,
+    steps_done, steps_total)`` is called as trials finish and about once a second."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    real_time = plan.clock == "real" or plan.host is not None
+    if workers is None:
+        workers = 1 if real_time else max(1, os.cpu_count() or 1)
+    if workers < 1:
+        raise ValueError(f"workers must be at least 1, got {workers}")
+    if plan.host is not None and workers > 1:
+        raise ValueError("one robot runs one trial at a time: use --workers 1 with --host")
+    plan.out_dir.mkdir(parents=True, exist_ok=True)
+    _check_plan(plan)
+    trials = plan.trial_list()
+    for trial in trials:
+        _check_trial(trial)
+    pending = [t for t in trials if not t.finished]
+    outcome = StudyOutcome(plan, skipped=[t for t in trials if t.finished])
+    total_steps = sum(t.config.steps for t in trials)
+    started = time.perf_counter()
+
+    def report() -> None:
+        if progress is not None:
+            done = len(trials) - len([t for t in pending if not t.finished])
+            steps = sum(_steps_done(t) for t in trials)
+            progress(done, len(trials), steps, total_steps)
+
+    report()
+    if pending:
+        runner = _run_local if backend == "local" else _run_ray
+        runner(pending, workers, address, real_time, report)
+    outcome.ran = pending
+    outcome.wall_s = time.perf_counter() - started
+    report()
+    return outcome
+
+
+def _check_plan(plan: StudyPlan) -> None:
+    """A study folder holds one study at one scale: refuse to mix."""
+    path = plan.out_dir / "study.json"
+    described = plan.describe()
+    if path.exists():
+        previous = json.loads(path.read_text())
+        if previous != described:
+            changed = sorted(k for k in described if previous.get(k) != described[k])
+            raise ValueError(
+                f"{plan.out_dir} holds a study run with other settings ({', '.join(changed)}); "
+                "run it with the same options or choose another --out"
+            )
+        return
+    path.write_text(json.dumps(described, indent=2) + "\n")
+
+
+def _check_trial(trial: Trial) -> None:
+    path = trial.run_dir / "config.json"
+    if path.exists() and TrainConfig.from_json(path.read_text()) != trial.config:
+        raise ValueError(
+            f"{trial.run_dir} was started with other settings than the study now gives"
+        )
+
+
+def _steps_done(trial: Trial) -> int:
+    if trial.finished:
+        return trial.config.steps
+    episodes = trial.run_dir / "episodes.csv"
+    if not episodes.exists():
+        return 0
+    with episodes.open("rb") as file:
+        rows = max(0, file.read().count(b"\n") - 1)
+    return min(trial.config.steps, rows * trial.config.episode_steps)
+
+
+def _run_local(
+    pending: list[Trial], workers: int, address: str | None, real_time: bool,
+    report: Callable[[], None],
+) -> None:  # fmt: skip
+    if address is not None:
+        raise ValueError("--address joins a Ray cluster: it needs --backend ray")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        futures = {pool.submit(run_trial, t.config.to_json(), str(t.run_dir)): t for t in pending}
+        waiting = set(futures)
+        while waiting:
+            finished, waiting = wait(waiting, timeout=1.0, return_when=FIRST_COMPLETED)
+            for future in finished:
+                _store_results(futures[future].run_dir, future.result())
+            report()
+
+
+def _run_ray(
+    pending: list[Trial], workers: int, address: str | None, real_time: bool,
+    report: Callable[[], None],
+) -> None:  # fmt: skip
+    import ray
+
+    started_here = not ray.is_initialized()
+    if started_here:
+        if address is not None:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    try:
+        remote = ray.remote(num_cpus=2 if real_time else 1)(run_trial)
+        refs = {remote.remote(t.config.to_json(), str(t.run_dir)): t for t in pending}
+        waiting = list(refs)
+        while waiting:
+            done, waiting = ray.wait(waiting, num_returns=1, timeout=1.0)
+            for ref in done:
+                _store_results(refs[ref].run_dir, ray.get(ref))
+            report()
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+__all__ = [
+    "BACKENDS",
+    "StudyOutcome",
+    "StudyPlan",
+    "Trial",
+    "run_study",
+    "run_trial",
+]

@@ -1,0 +1,151 @@
+"""Studies as data, trials and resumption, both backends, and the figures."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from reachlab.experiments.results import make_figures
+from reachlab.experiments.runner import StudyPlan, run_study
+from reachlab.experiments.setups import (
+    StudyError,
+    built_in_studies,
+    load_study,
+    parse_study,
+)
+
+STUDIES = (
+    "6d", "action-space", "action-update-delay", "actuation-delay", "baseline",
+    "cycle-time", "link", "repeatability", "runtime",
+)  # fmt: skip
+TINY = {"trials": 2, "minutes": 0.2, "batch_episodes": 1}
+"""Two trials of 12 s of agent experience each, an update after every episode."""
+
+
+def rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as file:
+        return [
+            {k: v for k, v in row.items() if k not in ("wall_s", "update_before_s")}
+            for row in csv.DictReader(file)
+        ]
+
+
+# --- setups as data ---------------------------------------------------------------------
+
+
+def test_every_study_of_the_spec_ships_and_loads() -> None:
+    assert built_in_studies() == STUDIES
+    cycle = load_study("cycle-time")
+    assert [s.options["cycle_s"] for s in cycle.setups] == [0.008, 0.04, 0.08, 0.16]
+    assert [s.slug for s in load_study("action-space").setups] == [
+        "velocity-8-ms", "position-8-ms", "velocity-40-ms", "position-40-ms",
+    ]  # fmt: skip
+    assert load_study("6d").minutes == 200
+    config = load_study("action-update-delay").setups[1].train_config(3, 100)
+    assert config.action_delay == "exponential:0.08" and config.seed == 3
+    assert config.steps == 150_000
+
+
+BAD_STUDIES = [
+    ('name = "x"\nversion = 1\nminutes = 1\n[[setup]]\nlabel = "a"\ncolour = 1\n', "colour"),
+    ('name = "x"\nversion = 1\nminutes = 1\n[[setup]]\nlabel = "a"\ncontrol = "torque"\n',
+     "control"),
+    ('name = "x"\nversion = 1\nminutes = 1\n[[setup]]\nlabel = "a"\naction_delay = "soon"\n',
+     "soon"),
+    ('name = "x"\nversion = 1\nminutes = 1\n[[setup]]\nlabel = "a"\n[[setup]]\nlabel = "A"\n',
+     "labels must differ"),
+    ('name = "x"\nversion = 1\n[[setup]]\nlabel = "a"\n', "missing 'minutes'"),
+    ('name = "x"\nversion = 0\nminutes = 1\n[[setup]]\nlabel = "a"\n', "version"),
+    ('name = "x"\nversion = 1\nminutes = 1\nsetup = []\n', "at least one"),
+    ('name = "X Y"\nversion = 1\nminutes = 1\n[[setup]]\nlabel = "a"\n', "name must be"),
+    ("name = [\n", "not valid TOML"),
+    ('name = "x"\nversion = 1\nminutes = 1\n[[setup]]\nlabel = "a"\nlink = "pigeon"\n',
+     "pigeon"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("text", "message"), BAD_STUDIES)
+def test_a_bad_field_is_a_clear_error_naming_it(text: str, message: str) -> None:
+    with pytest.raises(StudyError, match=message) as caught:
+        parse_study(text, "my-study.toml")
+    assert "my-study.toml" in str(caught.value)
+
+
+def test_a_users_study_file_loads_like_the_built_in_ones(tmp_path: Path) -> None:
+    path = tmp_path / "mine.toml"
+    path.write_text(
+        'name = "mine"\nversion = 2\nminutes = 5\n[[setup]]\nlabel = "fast"\ncycle_s = 0.02\n'
+    )
+    study = load_study(path)
+    assert study.name == "mine" and study.version == 2 and study.setups[0].slug == "fast"
+    with pytest.raises(StudyError, match="not a built-in study"):
+        load_study(tmp_path / "missing.toml")
+
+
+# --- running studies --------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("name", STUDIES)
+def test_each_study_runs_end_to_end_at_reduced_scale(name: str, tmp_path: Path) -> None:
+    study = load_study(name)
+    plan = StudyPlan(study, tmp_path / name, **TINY)
+    outcome = run_study(plan, workers=2)
+    assert len(outcome.ran) == 2 * len(study.setups)
+    summary = make_figures(plan.out_dir, study)
+    assert all(row["trials"] == 2 for row in summary.values())
+    for figure in ("learning-curves.png", "learning-curves-steps.png", "summary.md", "summary.csv"):
+        assert (plan.out_dir / figure).stat().st_size > 0
+    if name == "repeatability":  # same seeds, same clock: identical runs
+        for seed in (0, 1):
+            a = rows(plan.out_dir / "run-a" / f"trial-{seed}" / "episodes.csv")
+            b = rows(plan.out_dir / "run-b" / f"trial-{seed}" / "episodes.csv")
+            assert a == b
+
+
+def test_an_interrupted_study_reruns_only_what_is_unfinished(tmp_path: Path) -> None:
+    study = load_study("link")
+    plan = StudyPlan(study, tmp_path / "link", **TINY)
+    run_study(plan, workers=2)
+    finished = plan.out_dir / "wired" / "trial-0" / "episodes.csv"
+    stamp = finished.stat().st_mtime_ns
+    before = rows(plan.out_dir / "wireless" / "trial-1" / "episodes.csv")
+    # An interruption: one trial never finished, another never started.
+    (plan.out_dir / "wireless" / "trial-1" / "summary.json").unlink()
+    for path in sorted((plan.out_dir / "wired" / "trial-1").rglob("*"), reverse=True):
+        path.unlink() if path.is_file() else path.rmdir()
+    (plan.out_dir / "wired" / "trial-1").rmdir()
+    outcome = run_study(plan, workers=2)
+    assert sorted((t.setup.label, t.seed) for t in outcome.ran) == [("wired", 1), ("wireless", 1)]
+    assert len(outcome.skipped) == 2
+    assert finished.stat().st_mtime_ns == stamp
+    assert rows(plan.out_dir / "wireless" / "trial-1" / "episodes.csv") == before
+    summary = make_figures(plan.out_dir, study)
+    assert [row["trials"] for row in summary.values()] == [2, 2]
+
+
+def test_a_study_folder_refuses_other_settings(tmp_path: Path) -> None:
+    study = load_study("baseline")
+    run_study(StudyPlan(study, tmp_path / "b", trials=1, steps=100, batch_episodes=1))
+    with pytest.raises(ValueError, match="other settings"):
+        run_study(StudyPlan(study, tmp_path / "b", trials=1, steps=200, batch_episodes=1))
+    with pytest.raises(ValueError, match="backend must be one of"):
+        run_study(StudyPlan(study, tmp_path / "c", trials=1), backend="slurm")
+    with pytest.raises(ValueError, match="one robot runs one trial"):
+        run_study(StudyPlan(study, tmp_path / "d", host="10.0.0.2"), workers=2)
+
+
+def test_the_ray_backend_gives_the_same_results_as_the_local_one(tmp_path: Path) -> None:
+    study = load_study("action-update-delay")
+    local = StudyPlan(study, tmp_path / "local", **TINY)
+    on_ray = StudyPlan(study, tmp_path / "ray", **TINY)
+    run_study(local, workers=2)
+    run_study(on_ray, backend="ray", workers=2)
+    files = sorted(p.relative_to(local.out_dir) for p in local.out_dir.rglob("episodes.csv"))
+    assert len(files) == 4
+    for relative in files:
+        assert rows(local.out_dir / relative) == rows(on_ray.out_dir / relative)
+    described = json.loads((on_ray.out_dir / "study.json").read_text())
+    assert described["study"] == "action-update-delay" and described["trials"] == 2
