@@ -443,6 +443,48 @@ def measure_agreement(
     typer.echo(agreement.report())
 
 
+@app.command("link")
+def link(
+    to: str = typer.Option(..., "--to", help="HOST:PORT of the controller (…:30003)."),
+    listen: str = typer.Option("127.0.0.1:40003", help="HOST:PORT to listen on."),
+    model: str = typer.Option("wifi", help="wired[:LATENCY_S], wifi[:KEY=VALUE,...], trace:FILE."),
+    seed: int = typer.Option(0, min=0, help="Seeds the link models of each connection."),
+    framing: str = typer.Option("auto", help="auto (per packet on a real-time stream) or chunk."),
+    stats_every: float = typer.Option(10.0, min=0.0, help="Print statistics every N s (0: never)."),
+) -> None:
+    """A TCP proxy that applies a link model in both directions (put it between the
+    driver and a controller: point the driver at --listen)."""
+    import logging
+    import time
+
+    from reachlab.runtime.proxy import LinkProxy, describe_stats, parse_endpoint
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    try:
+        listen_host, listen_port = parse_endpoint(listen)
+        target_host, target_port = parse_endpoint(to)
+        proxy = LinkProxy(
+            listen_host, listen_port, target_host, target_port, model, seed, framing=framing
+        )
+        proxy.start()
+    except (ValueError, OSError) as error:
+        typer.echo(f"reachlab link: {error}", err=True)
+        raise typer.Exit(code=2) from error
+    typer.echo(f"{proxy.model_description}: {listen_host}:{proxy.port} -> {to} (Ctrl-C stops)")
+    try:
+        while True:
+            time.sleep(stats_every if stats_every > 0 else 3600)
+            for stats in proxy.stats():
+                if stats_every > 0 and stats.open:
+                    typer.echo(describe_stats(stats))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        proxy.stop()
+        for stats in proxy.stats():
+            typer.echo(describe_stats(stats))
+
+
 @app.command()
 def selfcheck() -> None:
     """Exercise the UR protocol layer end to end and print what it measured."""

@@ -76,7 +76,8 @@ class UR5ReacherEnv(gym.Env):
 
     ``dims`` (2 or 6), ``robot`` (``"sim"`` or ``"host"``), ``clock`` (``"sim"`` or
     ``"real"``; default ``"sim"`` for the simulated UR5, ``"real"`` for a host),
-    ``link`` (a link model, ``wired``/``wifi``/``trace:FILE``: simulated time),
+    ``link`` (a link model, ``wired``/``wifi``/``trace:FILE``; in real time applied
+    by a TCP proxy between the driver and the robot's real-time port),
     ``sim_time`` (a :class:`~reachlab.runtime.simtime.SimTimeConfig` with the modelled
     latencies), ``reset_motion`` (``"movej"``, or ``"place"`` in simulated time),
     ``host``, ``realtime_port``,
@@ -135,11 +136,6 @@ class UR5ReacherEnv(gym.Env):
                 f"a robot at a host runs in real time, got robot={robot!r}"
             )
         link = str(LinkSpec.parse(link))
-        if clock == "real" and LinkSpec.parse(link).kind != "wired":
-            raise ValueError(
-                f"link={link!r} is modelled in simulated time; in real time, put the "
-                "link proxy between driver and robot (reachlab link) instead"
-            )
         if clock == "real" and sim_time is not None:
             raise ValueError("sim_time configures simulated time; it needs clock='sim'")
         if runtime not in RUNTIMES:
@@ -168,7 +164,9 @@ class UR5ReacherEnv(gym.Env):
         self.clock = clock
         self._trial_seed = seed
         self._simulator = None
+        self._link_proxy: Any = None
         self._driver: Any = None
+        self._link_proxy: Any = None
         self._runtime: Runtime | None = None
         self._runtime_kind, self._action_delay = runtime, action_delay
         self._reset_motion = reset_motion
@@ -205,6 +203,14 @@ class UR5ReacherEnv(gym.Env):
                 )
                 ports = self._simulator.start()
                 host, realtime_port, dashboard_port = ports.host, ports.realtime, ports.dashboard
+            if LinkSpec.parse(link).kind != "wired" or LinkSpec.parse(link).latency_s:
+                # In real time the link model is a TCP proxy between the driver and
+                # the controller's real-time port (the dashboard goes direct).
+                from reachlab.runtime.proxy import LinkProxy
+
+                self._link_proxy = LinkProxy("127.0.0.1", 0, host, realtime_port, link, seed)
+                self._link_proxy.start()
+                host, realtime_port = "127.0.0.1", self._link_proxy.port
             driver_config = DriverConfig(
                 host=host,
                 realtime_port=realtime_port,
@@ -303,6 +309,9 @@ class UR5ReacherEnv(gym.Env):
         if self._driver is not None:
             self._driver.close()
             self._driver = None
+        if self._link_proxy is not None:
+            self._link_proxy.stop()
+            self._link_proxy = None
         if self._simulator is not None:
             self._simulator.stop()
             self._simulator = None

@@ -142,8 +142,6 @@ def test_clock_options_are_validated() -> None:
         UR5ReacherEnv(clock="lunar")
     with pytest.raises(ValueError, match="needs the embedded simulated UR5"):
         UR5ReacherEnv(robot="host", clock="sim")
-    with pytest.raises(ValueError, match="link proxy"):
-        UR5ReacherEnv(clock="real", link="wifi")
     with pytest.raises(ValueError, match="needs simulated time"):
         UR5ReacherEnv(clock="real", reset_motion="place")
     with pytest.raises(ValueError, match="carrier-pigeon"):

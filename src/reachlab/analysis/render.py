@@ -309,10 +309,14 @@ A fresh interpreter, not multiprocessing: nothing of the caller's main script ru
 def _child_main(request: dict[str, Any]) -> None:
     """The child process: the job's result or error goes back as pickles on stdout."""
     import pickle
+    import sys
+    import threading
 
     # Messages get the real stdout; anything else printed (by C or Python) goes to stderr.
     channel = os.fdopen(os.dup(1), "wb")
     os.dup2(2, 1)
+    # The parent holds stdin open until it has the answer: at EOF it is done or gone.
+    threading.Thread(target=_exit_at_eof, args=(sys.stdin.buffer,), daemon=True).start()
 
     def send(*message: Any) -> None:
         pickle.dump(message, channel, protocol=pickle.HIGHEST_PROTOCOL)
@@ -338,6 +342,11 @@ def _child_main(request: dict[str, Any]) -> None:
         send("error", _portable(error), traceback.format_exc())
     finally:
         channel.close()
+
+
+def _exit_at_eof(stream: Any) -> None:
+    stream.read()
+    os._exit(1)
 
 
 def _portable(error: BaseException) -> BaseException:
@@ -644,7 +653,7 @@ def _run_child(backend: str, job: _Job | None) -> tuple[str, Any]:
         try:
             with contextlib.suppress(BrokenPipeError):
                 process.stdin.write(pickle.dumps(request))
-                process.stdin.close()
+                process.stdin.flush()  # kept open: closing it tells the child to stop
             while True:
                 try:
                     message = pickle.load(process.stdout)
@@ -661,6 +670,8 @@ def _run_child(backend: str, job: _Job | None) -> tuple[str, Any]:
                 return message[0], message[1]
         finally:
             process.stdout.close()
+            with contextlib.suppress(OSError):
+                process.stdin.close()
             if not finished:  # interrupted, or the child is dying anyway
                 process.kill()
             try:
