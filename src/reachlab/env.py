@@ -166,7 +166,6 @@ class UR5ReacherEnv(gym.Env):
         self._simulator = None
         self._link_proxy: Any = None
         self._driver: Any = None
-        self._link_proxy: Any = None
         self._runtime: Runtime | None = None
         self._runtime_kind, self._action_delay = runtime, action_delay
         self._reset_motion = reset_motion
