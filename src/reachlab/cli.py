@@ -443,6 +443,32 @@ def measure_agreement(
     typer.echo(agreement.report())
 
 
+@app.command()
+def render(
+    run: Path = typer.Argument(..., help="A training run's folder."),
+    out: Path = typer.Option(None, help="GIF or MP4 file (default: RUN/policy.gif)."),
+    episodes: int = typer.Option(2, min=1, help="Episodes to film."),
+    seed: int = typer.Option(None, help="Target seed (default: trial seed + 10000)."),
+    width: int = typer.Option(480, min=16, help="Frame width in pixels."),
+    height: int = typer.Option(360, min=16, help="Frame height in pixels."),
+    fps: float = typer.Option(25.0, help="Frames per second of robot time."),
+    stochastic: bool = typer.Option(False, "--stochastic", help="Sample actions."),
+    backend: str = typer.Option(None, help="MuJoCo GL backend: egl, osmesa or glfw."),
+) -> None:
+    """Film a trained policy reaching (MuJoCo's offscreen renderer) as a GIF or MP4."""
+    from reachlab.analysis.render import RenderUnavailable, render_policy
+
+    try:
+        path = render_policy(
+            run, out or run / "policy.gif", episodes=episodes, seed=seed, width=width,
+            height=height, fps=fps, deterministic=not stochastic, backend=backend,
+        )  # fmt: skip
+    except (ValueError, FileNotFoundError, RenderUnavailable) as error:
+        typer.echo(f"reachlab render: {error}", err=True)
+        raise typer.Exit(code=2) from error
+    typer.echo(f"wrote {path}")
+
+
 @app.command("link")
 def link(
     to: str = typer.Option(..., "--to", help="HOST:PORT of the controller (…:30003)."),

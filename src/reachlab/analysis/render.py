@@ -29,12 +29,22 @@ simulated world is never touched, so the episodes are those ``evaluate`` would r
 OpenGL backends
 ---------------
 MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` when it is first imported, and
-reachlab imports MuJoCo early (the simulated UR5 is built on it). Rendering therefore
-runs in a child process started with the ``spawn`` method, with ``MUJOCO_GL`` (and
-``PYOPENGL_PLATFORM``) set in its environment. The backends are tried in this order,
-after ``MUJOCO_GL`` if that names one of them: ``egl`` (headless; with Mesa it renders
-on the CPU, llvmpipe, so needs no GPU), ``osmesa`` (software, needs libOSMesa) and
-``glfw`` (needs a display, e.g. ``xvfb-run``). A backend whose library or display is
+reachlab imports MuJoCo early (the simulated UR5 is built on it); with a backend whose
+library is missing (``osmesa`` without libOSMesa) the import itself fails. Rendering
+therefore runs in a fresh interpreter (``sys.executable``, the caller's ``sys.path``)
+with ``MUJOCO_GL`` and ``PYOPENGL_PLATFORM`` set in its environment. It is a plain
+subprocess, not multiprocessing's ``spawn``: that re-runs the caller's main script in
+the child, which breaks scripts without an ``if __name__ == "__main__"`` guard. The
+job goes in on stdin, the result (the frames, or a summary once the child has written
+the video) comes back pickled on stdout, the child's exceptions are raised again in
+the caller with its traceback as a note, and the child exits when the caller closes
+stdin or dies. Each child first makes a tiny context, so a backend that cannot
+render fails within a second, before the run is loaded.
+
+The backends are tried in this order, after ``MUJOCO_GL`` if that names one of them:
+``egl`` (headless; with Mesa it renders on the CPU, llvmpipe, so needs no GPU),
+``osmesa`` (software, needs libOSMesa) and ``glfw`` (needs a display, e.g.
+``xvfb-run``). A backend whose library or display is
 missing is skipped without starting a process; one that fails to make a context is
 reported and the next is tried. If none works, :class:`RenderUnavailable` says what
 was tried and what to install. :func:`probe_backends` reports on each backend.
