@@ -159,6 +159,9 @@ def measure_interarrival(
     label: str = typer.Option("wired", help="Series name (file names, box label)."),
     timeout: float = typer.Option(5.0, help="Seconds without a packet before giving up."),
     log_scale: bool = typer.Option(False, "--log/--linear", help="Log-scale y axis."),
+    compare: list[Path] = typer.Option(
+        [], "--compare", help="Earlier recordings (CSV) to draw beside this one."
+    ),
 ) -> None:
     """Record packet inter-arrival times (never sends); write a CSV and a box plot PNG."""
     from rich.progress import Progress
@@ -168,6 +171,7 @@ def measure_interarrival(
         RecordingInterrupted,
         box_plot,
         describe,
+        read_csv,
         record_interarrival,
         write_csv,
     )
@@ -191,8 +195,13 @@ def measure_interarrival(
         typer.echo(f"reachlab measure: {error}", err=True)
         raise typer.Exit(code=2) from error
     write_csv(record, csv_path)
+    series = {}
+    for earlier in compare:
+        name = earlier.stem.removeprefix("interarrival-")
+        series[name] = read_csv(earlier).interarrival_ms
+    series[label] = record.interarrival_ms
     box_plot(
-        {label: record.interarrival_ms}, png_path,
+        series, png_path,
         title=f"Packet inter-arrival, {host}:{port}", log_scale=log_scale,
     )  # fmt: skip
     typer.echo(describe(record))
