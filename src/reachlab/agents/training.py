@@ -55,6 +55,7 @@ from reachlab.agents.learners import (
     learner_class,
     make_learner,
 )
+from reachlab.files import write_text
 
 EPISODE_COLUMNS = (
     "episode", "steps", "experience_s", "return", "length", "final_distance_m",
@@ -431,7 +432,7 @@ def train(
                 f"{run_dir} already holds a training run; resume it or choose another folder"
             )
         run_dir.mkdir(parents=True, exist_ok=True)
-        _write_text_atomically(config_path, config.to_json())
+        write_text(config_path, config.to_json() + "\n")
     torch.set_num_threads(1)
 
     state: dict[str, Any] | None = None
@@ -518,7 +519,7 @@ def summarize_run(run_dir: Path, config: TrainConfig, wall_s: float) -> dict[str
         "wall_s": wall_s,
         "config": dataclasses.asdict(config),
     }
-    _write_text_atomically(run_dir / "summary.json", json.dumps(summary, indent=2))
+    write_text(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     if len(table) >= 2:
         curve = learning_curve([table], x="experience_s")
         plot_learning_curves(
@@ -528,12 +529,6 @@ def summarize_run(run_dir: Path, config: TrainConfig, wall_s: float) -> dict[str
             x_label="agent experience (minutes)",
         )
     return summary
-
-
-def _write_text_atomically(path: Path, text: str) -> None:
-    temporary = path.with_name(path.name + ".tmp")
-    temporary.write_text(text + "\n")
-    os.replace(temporary, path)
 
 
 __all__ = [

@@ -38,18 +38,18 @@ directory, then ``os.replace``.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import math
 import os
-import secrets
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+from reachlab.files import write_atomically
 
 EPISODE_COLUMNS = ("episode", "steps", "experience_s", "return", "length", "final_distance_m")
 """The columns :func:`read_episodes` needs (in any order, among any others)."""
@@ -457,28 +457,4 @@ def plot_learning_curves(
     def write(file: IO[bytes]) -> None:
         figure.savefig(file, format="png")
 
-    return _write_atomically(target, write)
-
-
-def _write_atomically(target: Path, write: Callable[[IO[bytes]], None]) -> Path:
-    """Write a whole binary file through ``write(file)``, then rename it over ``target``.
-
-    The temporary file lives in the target's directory (so the rename is atomic and
-    never crosses file systems) and is removed if anything fails: ``target`` either
-    keeps its old content or gets the complete new one.
-    """
-    temporary = target.with_name(f".{target.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    # os.open with 0o666 lets the umask decide the mode, as for an ordinary file.
-    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
-    fd = os.open(temporary, flags, 0o666)
-    try:
-        with os.fdopen(fd, "wb") as file:
-            write(file)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temporary, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(temporary)
-        raise
-    return target
+    return write_atomically(target, write, binary=True)

@@ -19,22 +19,21 @@ one ``recv`` delivers together get the same arrival time (an inter-arrival of
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import math
 import os
-import secrets
 import socket
 import struct
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from reachlab.files import write_atomically
 from reachlab.ur import protocol
 
 DEFAULT_PORT = 30003
@@ -360,34 +359,6 @@ def describe(record: InterarrivalRecord) -> str:
 # --- files ---------------------------------------------------------------------------
 
 
-def _write_atomically(
-    path: str | os.PathLike[str], write: Callable[[IO[Any]], None], *, binary: bool
-) -> Path:
-    """Write a whole file through ``write(file)``, then rename it over ``path``.
-
-    The temporary file lives in the target's directory (so the rename is atomic
-    and never crosses file systems) and is removed if anything fails: ``path``
-    either keeps its old content or gets the complete new one, never half of it.
-    """
-    target = Path(path)
-    temporary = target.with_name(f".{target.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    # os.open with 0o666 lets the umask decide the mode, as for an ordinary file.
-    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
-    fd = os.open(temporary, flags, 0o666)
-    try:
-        file = os.fdopen(fd, "wb") if binary else os.fdopen(fd, "w", encoding="utf-8", newline="")
-        with file:
-            write(file)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temporary, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(temporary)
-        raise
-    return target
-
-
 def write_csv(record: InterarrivalRecord, path: str | os.PathLike[str]) -> Path:
     """Write ``index, arrival_ns, controller_time_s, interarrival_ms`` rows, atomically.
 
@@ -407,7 +378,7 @@ def write_csv(record: InterarrivalRecord, path: str | os.PathLike[str]) -> Path:
             for i, (a, c, d) in enumerate(zip(arrival, controller, interarrival, strict=True))
         )
 
-    return _write_atomically(path, write, binary=False)
+    return write_atomically(path, write, binary=False)
 
 
 def read_csv(path: str | os.PathLike[str]) -> InterarrivalRecord:
@@ -529,4 +500,4 @@ def box_plot(
     def write(file: IO[bytes]) -> None:
         figure.savefig(file, format="png")
 
-    return _write_atomically(path, write, binary=True)
+    return write_atomically(path, write, binary=True)

@@ -58,7 +58,6 @@ import dataclasses
 import importlib.util
 import math
 import os
-import secrets
 import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -583,8 +582,9 @@ def _write_video(path: Path, frames: Sequence[np.ndarray], frame_s: float) -> Pa
     kind = _video_format(path)
     if not frames:
         raise ValueError("no frames to write")
-    temporary = path.with_name(f".{path.stem}.{os.getpid()}.{secrets.token_hex(4)}{path.suffix}")
-    try:
+    from reachlab.files import replacing
+
+    with replacing(path, suffix=path.suffix) as temporary:
         if kind == "gif":
             # GIF frame times are whole centiseconds: 40 ms is exact.
             duration_ms = 10 * max(1, round(100 * frame_s))
@@ -603,11 +603,6 @@ def _write_video(path: Path, frames: Sequence[np.ndarray], frame_s: float) -> Pa
             iio2.mimwrite(
                 temporary, list(frames), format="FFMPEG", fps=1.0 / frame_s, macro_block_size=2
             )
-        os.replace(temporary, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(temporary)
-        raise
     return path
 
 

@@ -85,7 +85,7 @@ from typing import IO, Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from reachlab.analysis.interarrival import _write_atomically
+from reachlab.files import write_atomically
 from reachlab.ur import protocol
 from reachlab.ur.codes import SafetyMode
 
@@ -481,7 +481,7 @@ def write_csv(records: XcorrRecord | Iterable[XcorrRecord], path: str | os.PathL
             ):
                 writer.writerow((rec.control, rec.joint, episode, index, *map(repr, values)))
 
-    return _write_atomically(path, write, binary=False)
+    return write_atomically(path, write, binary=False)
 
 
 def read_csv(path: str | os.PathLike[str]) -> list[XcorrRecord]:
@@ -523,7 +523,7 @@ def write_correlations_csv(results: Iterable[XcorrResult], path: str | os.PathLi
                     (result.control, result.signal, result.joint, shift, repr(r), result.pairs)
                 )
 
-    return _write_atomically(path, write, binary=False)
+    return write_atomically(path, write, binary=False)
 
 
 # --- the figure ----------------------------------------------------------------------
@@ -582,7 +582,7 @@ def plot(
     def write(file: IO[bytes]) -> None:
         figure.savefig(file, format="png")
 
-    return _write_atomically(path, write, binary=True)
+    return write_atomically(path, write, binary=True)
 
 
 # --- the measurement -----------------------------------------------------------------

@@ -35,6 +35,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+from reachlab.files import write_text
+
 FORMAT_NAME = "reachlab-timing-log"
 FORMAT_VERSION = 1
 HEADER_FILE = "timing.json"
@@ -238,7 +240,7 @@ class TimingLogWriter:
         except BaseException:
             self._packets.file.close()
             raise
-        _write_atomically(self.directory / HEADER_FILE, header_text)
+        write_text(self.directory / HEADER_FILE, header_text)
         self._flush_lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -341,7 +343,7 @@ class TimingLogWriter:
                 packet_count=self._packets.written,
                 send_count=self._sends.written,
             )
-            _write_atomically(self.directory / HEADER_FILE, json.dumps(self._header, indent=2))
+            write_text(self.directory / HEADER_FILE, json.dumps(self._header, indent=2))
         if self._flush_error is not None:
             raise RuntimeError(
                 f"background flush of the timing log {self.directory} failed"
@@ -361,12 +363,6 @@ def fresh_log_directory(parent: Path, name: str) -> Path:
         index += 1
         candidate = parent / f"{name}-{index}"
     return candidate
-
-
-def _write_atomically(path: Path, text: str) -> None:
-    temporary = path.with_name(path.name + ".tmp")
-    temporary.write_text(text + "\n", encoding="utf-8")
-    os.replace(temporary, path)
 
 
 # --- reading -------------------------------------------------------------------------

@@ -20,8 +20,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +30,7 @@ from reachlab.analysis.curves import (
     summary_row,
 )
 from reachlab.experiments.setups import Study
+from reachlab.files import write_text
 
 SUMMARY_COLUMNS = (
     "setup", "trials", "last_20_return_mean", "last_20_return_se", "first_20_return_mean",
@@ -87,8 +86,8 @@ def make_figures(out_dir: str | Path, study: Study) -> dict[str, Any]:
         plot_learning_curves(
             series, out_dir / name, title=_wrap(title), overlay_trials=study.overlay_trials
         )
-    _write_atomically(out_dir / "summary.csv", _summary_csv(rows))
-    _write_atomically(out_dir / "summary.md", _summary_markdown(study, rows))
+    write_text(out_dir / "summary.csv", _summary_csv(rows))
+    write_text(out_dir / "summary.md", _summary_markdown(study, rows))
     return rows
 
 
@@ -128,13 +127,6 @@ def _summary_markdown(study: Study, rows: dict[str, dict[str, Any]]) -> str:
         )
     lines += ["", "Mean ± standard error across trials (trial i of every setup uses seed i)."]
     return "\n".join(lines) + "\n"
-
-
-def _write_atomically(path: Path, text: str) -> None:
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(handle, "w") as file:
-        file.write(text)
-    os.replace(temporary, path)
 
 
 __all__ = ["SUMMARY_COLUMNS", "finished_trials", "make_figures"]

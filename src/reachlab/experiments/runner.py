@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -31,6 +30,7 @@ from typing import Any
 
 from reachlab.agents.training import TrainConfig, train
 from reachlab.experiments.setups import Setup, Study
+from reachlab.files import write_bytes
 
 BACKENDS = ("local", "ray")
 RESULT_FILES = ("config.json", "episodes.csv", "summary.json", "learning-curve.png")
@@ -134,10 +134,7 @@ def _store_results(run_dir: Path, files: dict[str, bytes]) -> None:
         target = run_dir / name
         if target.exists() and target.read_bytes() == files[name]:
             continue
-        handle, temporary = tempfile.mkstemp(dir=run_dir, prefix=f".{name}.")
-        with os.fdopen(handle, "wb") as file:
-            file.write(files[name])
-        os.replace(temporary, target)
+        write_bytes(target, files[name])
 
 
 # --- the study --------------------------------------------------------------------------

@@ -388,6 +388,40 @@ def _parse_float(text: str) -> float | None:
 # --- specs ---------------------------------------------------------------------------
 
 
+# The text form of a recorded trace, shared by delay and link specs.
+
+
+def split_trace_reference(rest: str) -> tuple[str, str | None]:
+    """``FILE`` or ``FILE:COLUMN`` (after ``trace:``) as (path, column). The text after
+    the last ``:`` is the column unless it holds a path separator (``C:\\d.csv`` is a
+    file); a file whose name holds a ``:`` is written with an empty column."""
+    path, column = rest, None
+    head, colon, tail = rest.rpartition(":")
+    if colon and head and "/" not in tail and "\\" not in tail:
+        path, column = head, (tail.strip() or None)
+    return path.strip(), column
+
+
+def format_trace_reference(path: str, column: str | None) -> str:
+    """The inverse of :func:`split_trace_reference`."""
+    if column is not None:
+        return f"{path}:{column}"
+    return f"{path}:" if ":" in path else path
+
+
+def check_trace_reference(path: str | None, column: str | None, what: str) -> None:
+    """Refuse a trace path or column that could not be written back as text."""
+    if not path or path != path.strip():
+        raise ValueError(f"{what} needs a CSV file path without surrounding spaces, got {path!r}")
+    if column is not None and (
+        not column or column != column.strip() or any(c in column for c in ":/\\")
+    ):
+        raise ValueError(
+            "a trace column name is non-empty, without surrounding spaces, "
+            f"':', '/' or '\\', got {column!r}"
+        )
+
+
 @dataclass(frozen=True)
 class DelaySpec:
     """A delay model as configuration text; ``str(spec)`` parses back to ``spec``.
@@ -416,20 +450,7 @@ class DelaySpec:
         elif self.seconds != 0:
             raise ValueError(f"a {self.kind} delay takes no seconds value")
         if self.kind == "trace":
-            if not self.path or self.path != self.path.strip():
-                raise ValueError(
-                    f"a trace delay needs a CSV file path without surrounding spaces, "
-                    f"got {self.path!r}"
-                )
-            if self.column is not None and (
-                not self.column
-                or self.column != self.column.strip()
-                or any(c in self.column for c in ":/\\")
-            ):
-                raise ValueError(
-                    "a trace column name is non-empty, without surrounding spaces, "
-                    f"':', '/' or '\\', got {self.column!r}"
-                )
+            check_trace_reference(self.path, self.column, "a trace delay")
         elif self.path is not None or self.column is not None:
             raise ValueError(f"a {self.kind} delay takes no file or column")
 
@@ -468,11 +489,8 @@ class DelaySpec:
         if kind == "trace":
             if not rest.strip():
                 raise bad("trace needs a CSV file path")
-            path, column = rest, None
-            head, colon, tail = rest.rpartition(":")
-            if colon and head and "/" not in tail and "\\" not in tail:
-                path, column = head, (tail.strip() or None)
-            return cls("trace", path=path.strip(), column=column)
+            path, column = split_trace_reference(rest)
+            return cls("trace", path=path, column=column)
         raise bad(f"unknown kind {kind!r}")
 
     def __str__(self) -> str:
@@ -480,9 +498,7 @@ class DelaySpec:
             return "none"
         if self.kind in ("constant", "exponential"):
             return f"{self.kind}:{self.seconds!r}"
-        if self.column is not None:
-            return f"trace:{self.path}:{self.column}"
-        return f"trace:{self.path}:" if ":" in str(self.path) else f"trace:{self.path}"
+        return "trace:" + format_trace_reference(str(self.path), self.column)
 
     def build(
         self,

@@ -80,7 +80,15 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from reachlab.analysis.interarrival import CSV_COLUMNS, read_csv
-from reachlab.runtime.delays import Seed, TraceExhaustedError, as_seed_sequence, derive_seed
+from reachlab.runtime.delays import (
+    Seed,
+    TraceExhaustedError,
+    as_seed_sequence,
+    check_trace_reference,
+    derive_seed,
+    format_trace_reference,
+    split_trace_reference,
+)
 
 __all__ = [
     "LinkModel",
@@ -702,20 +710,7 @@ class LinkSpec:
         elif self.wifi is not None:
             raise ValueError(f"a {self.kind} link takes no Wi-Fi parameters")
         if self.kind == "trace":
-            if not self.path or self.path != self.path.strip():
-                raise ValueError(
-                    "a trace link needs a CSV file path without surrounding spaces, "
-                    f"got {self.path!r}"
-                )
-            if self.column is not None and (
-                not self.column
-                or self.column != self.column.strip()
-                or any(c in self.column for c in ":/\\")
-            ):
-                raise ValueError(
-                    "a trace column name is non-empty, without surrounding spaces, "
-                    f"':', '/' or '\\', got {self.column!r}"
-                )
+            check_trace_reference(self.path, self.column, "a trace link")
         elif self.path is not None or self.column is not None:
             raise ValueError(f"a {self.kind} link takes no file or column")
 
@@ -774,11 +769,8 @@ class LinkSpec:
         if kind == "trace":
             if not rest.strip():
                 raise bad("trace needs a CSV file path")
-            path, column = rest, None
-            head, colon, tail = rest.rpartition(":")
-            if colon and head and "/" not in tail and "\\" not in tail:
-                path, column = head, (tail.strip() or None)
-            return cls("trace", path=path.strip(), column=column)
+            path, column = split_trace_reference(rest)
+            return cls("trace", path=path, column=column)
         raise bad(f"unknown kind {kind!r}")
 
     def __str__(self) -> str:
@@ -790,9 +782,7 @@ class LinkSpec:
             if not changes:
                 return "wifi"
             return "wifi:" + ",".join(f"{k}={v!r}" for k, v in changes.items())
-        if self.column is not None:
-            return f"trace:{self.path}:{self.column}"
-        return f"trace:{self.path}:" if ":" in str(self.path) else f"trace:{self.path}"
+        return "trace:" + format_trace_reference(str(self.path), self.column)
 
     def build(
         self,
