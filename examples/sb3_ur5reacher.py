@@ -1,6 +1,10 @@
-"""Train Stable-Baselines3's TRPO (sb3-contrib) on UR5 Reacher 2D, in real time.
+"""Train Stable-Baselines3's TRPO (sb3-contrib) directly on UR5 Reacher 2D, in real time.
 
-    .venv/bin/python examples/sb3_ur5reacher.py [--steps 2000] [--host HOST]
+    .venv/bin/python examples/sb3_ur5reacher.py [--steps 2000] [--host HOST] [--clock sim]
+
+This shows the environment with an off-the-shelf learner and nothing else of
+reachlab; `reachlab train` (docs/training.md) does the same with the study's
+settings, results files, checkpoints and resume.
 
 Without --host the environment starts reachlab's simulated UR5 in its own process
 (and stops it at the end); with --host it drives that controller: a real UR5 moves,
@@ -25,10 +29,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=int, default=2000, help="agent steps (40 ms each)")
     parser.add_argument("--host", default=None, help="a UR controller; default: simulated UR5")
+    parser.add_argument(
+        "--clock",
+        default="real",
+        choices=["real", "sim"],
+        help="sim: the simulated UR5 in simulated time (no --host)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)  # the agent must not starve the environment thread
     robot = {"robot": "host", "host": args.host} if args.host else {"robot": "sim"}
-    env = gym.make("reachlab/UR5Reacher2D-v0", cycle_s=0.04, seed=0, **robot)
+    env = gym.make("reachlab/UR5Reacher2D-v0", cycle_s=0.04, seed=0, clock=args.clock, **robot)
     episode_steps = env.unwrapped.max_steps
     model = TRPO(
         "MlpPolicy",
@@ -53,8 +63,10 @@ def main() -> None:
                 total += reward
                 done = terminated or truncated
             returns.append(total)
-            print(f"evaluation episode {episode}: return {total:.2f}, final distance "
-                  f"{info['distance'] * 100:.1f} cm")
+            print(
+                f"evaluation episode {episode}: return {total:.2f}, final distance "
+                f"{info['distance'] * 100:.1f} cm"
+            )
         print(f"mean evaluation return {np.mean(returns):.2f}")
     finally:
         env.close()
