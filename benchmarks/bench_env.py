@@ -33,7 +33,9 @@ def main() -> None:
     parser.add_argument("--runtime", default="concurrent", choices=["concurrent", "sequential"])
     parser.add_argument("--cycle", type=float, default=0.04)
     args = parser.parse_args()
-    env = gym.make("reachlab/UR5Reacher2D-v0", runtime=args.runtime, cycle_s=args.cycle)
+    env = gym.make(
+        "reachlab/UR5Reacher2D-v0", runtime=args.runtime, cycle_s=args.cycle, clock="real"
+    )
     unwrapped = env.unwrapped
     try:
         errors_ms, ages_ms, overruns, returns = [], [], 0, {"random": [], "scripted": []}
