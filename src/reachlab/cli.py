@@ -370,7 +370,7 @@ def experiment(
             outcome = run_study(
                 plan, backend=backend, workers=workers, address=address, progress=show
             )
-        rows = make_figures(plan.out_dir, study)
+        make_figures(plan.out_dir, study)
     except (ValueError, FileNotFoundError) as error:
         typer.echo(f"reachlab experiment: {error}", err=True)
         raise typer.Exit(code=2) from error
@@ -380,7 +380,6 @@ def experiment(
     )
     console.print((plan.out_dir / "summary.md").read_text(), markup=False)
     console.print(f"figures: {plan.out_dir}/learning-curves.png, learning-curves-steps.png")
-    del rows
 
 
 @app.command()

@@ -539,6 +539,7 @@ __all__ = [
     "TrainConfig",
     "TrainResult",
     "evaluate",
+    "load_run",
     "summarize_run",
     "train",
     "write_checkpoint",
@@ -573,6 +574,23 @@ class EvaluationResult:
         )
 
 
+def load_run(run_dir: str | Path) -> tuple[TrainConfig, Path]:
+    """A run's :class:`TrainConfig` and its model file (``model.zip``, else the last
+    checkpoint's)."""
+    run_dir = Path(run_dir)
+    config_path = run_dir / "config.json"
+    if not config_path.exists():
+        raise FileNotFoundError(f"{run_dir} holds no training run (no config.json)")
+    config = TrainConfig.from_json(config_path.read_text())
+    model_path = run_dir / "model.zip"
+    if not model_path.exists():
+        found = _checkpoints(run_dir)
+        if not found:
+            raise FileNotFoundError(f"{run_dir} has no model.zip and no checkpoint yet")
+        model_path = found[-1] / "model.zip"
+    return config, model_path
+
+
 def evaluate(
     run_dir: str | Path,
     episodes: int = 10,
@@ -585,17 +603,7 @@ def evaluate(
     episodes on fresh targets and report returns and final distances."""
     from reachlab.env import UR5ReacherEnv
 
-    run_dir = Path(run_dir)
-    config_path = run_dir / "config.json"
-    if not config_path.exists():
-        raise FileNotFoundError(f"{run_dir} holds no training run (no config.json)")
-    config = TrainConfig.from_json(config_path.read_text())
-    model_path = run_dir / "model.zip"
-    if not model_path.exists():
-        found = _checkpoints(run_dir)
-        if not found:
-            raise FileNotFoundError(f"{run_dir} has no model.zip and no checkpoint yet")
-        model_path = found[-1] / "model.zip"
+    config, model_path = load_run(run_dir)
     if episodes < 1:
         raise ValueError(f"episodes must be at least 1, got {episodes}")
     torch.set_num_threads(1)

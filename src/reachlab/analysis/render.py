@@ -531,21 +531,10 @@ def _caption(image: np.ndarray, text: str) -> np.ndarray:
 
 
 def _load_run(run_dir: Path) -> tuple[Any, Path]:
-    """The run's :class:`TrainConfig` and its model (``model.zip``, else the last
-    checkpoint's), as :func:`reachlab.agents.training.evaluate` finds them."""
-    from reachlab.agents.training import TrainConfig, _checkpoints
+    """The run's :class:`TrainConfig` and model file, as ``evaluate`` finds them."""
+    from reachlab.agents.training import load_run
 
-    config_path = run_dir / "config.json"
-    if not config_path.exists():
-        raise FileNotFoundError(f"{run_dir} holds no training run (no config.json)")
-    config = TrainConfig.from_json(config_path.read_text())
-    model_path = run_dir / "model.zip"
-    if not model_path.exists():
-        found = _checkpoints(run_dir)
-        if not found:
-            raise FileNotFoundError(f"{run_dir} has no model.zip and no checkpoint yet")
-        model_path = found[-1] / "model.zip"
-    return config, model_path
+    return load_run(run_dir)
 
 
 # --- writing --------------------------------------------------------------------------

@@ -181,6 +181,25 @@ class ExponentialDelay(DelayModel):
         return f"ExponentialDelay({self._mean_s!r})"
 
 
+def checked_trace(values: ArrayLike, name: str, item: str, noun: str) -> np.ndarray:
+    """A recorded trace as float64 seconds: one-dimensional, not empty, every value a
+    finite ``noun`` >= 0 s (the first bad one named by index), e.g. ``name`` "delay
+    trace", ``item`` "delay", ``noun`` "delay"."""
+    array = np.array(values, dtype=np.float64)
+    if array.ndim != 1:
+        raise ValueError(f"the {name} is one-dimensional, got shape {array.shape}")
+    if array.size == 0:
+        raise ValueError(f"the {name} needs at least one {item}")
+    bad = np.flatnonzero(~np.isfinite(array) | (array < 0))
+    if bad.size:
+        i = int(bad[0])
+        raise ValueError(
+            f"{name} index {i}: {array[i]} is not a finite {noun} >= 0 s"
+            + (f" ({bad.size} bad values in all)" if bad.size > 1 else "")
+        )
+    return array
+
+
 class TraceExhaustedError(RuntimeError):
     """A non-looping :class:`TraceDelay` was asked for more delays than it holds."""
 
@@ -209,18 +228,7 @@ class TraceDelay(DelayModel):
         source: str | None = None,
     ) -> None:
         super().__init__(seed)
-        values = np.array(delays_s, dtype=np.float64)
-        if values.ndim != 1:
-            raise ValueError(f"a delay trace is one-dimensional, got shape {values.shape}")
-        if values.size == 0:
-            raise ValueError("a delay trace needs at least one delay")
-        bad = np.flatnonzero(~np.isfinite(values) | (values < 0))
-        if bad.size:
-            i = int(bad[0])
-            raise ValueError(
-                f"delay trace index {i}: {values[i]} is not a finite delay >= 0 s"
-                + (f" ({bad.size} bad values in all)" if bad.size > 1 else "")
-            )
+        values = checked_trace(delays_s, "delay trace", "delay", "delay")
         values.flags.writeable = False
         self.delays_s = values
         self.loop = bool(loop)

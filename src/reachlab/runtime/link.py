@@ -85,6 +85,7 @@ from reachlab.runtime.delays import (
     TraceExhaustedError,
     as_seed_sequence,
     check_trace_reference,
+    checked_trace,
     derive_seed,
     format_trace_reference,
     split_trace_reference,
@@ -487,18 +488,7 @@ class TraceLink(LinkModel):
         source: str | None = None,
     ) -> None:
         super().__init__()
-        values = np.array(interarrival_s, dtype=np.float64)
-        if values.ndim != 1:
-            raise ValueError(f"an inter-arrival trace is one-dimensional, got shape {values.shape}")
-        if values.size == 0:
-            raise ValueError("an inter-arrival trace needs at least one inter-arrival time")
-        bad = np.flatnonzero(~np.isfinite(values) | (values < 0))
-        if bad.size:
-            i = int(bad[0])
-            raise ValueError(
-                f"inter-arrival trace index {i}: {values[i]} is not a finite time >= 0 s"
-                + (f" ({bad.size} bad values in all)" if bad.size > 1 else "")
-            )
+        values = checked_trace(interarrival_s, "inter-arrival trace", "inter-arrival time", "time")
         arrival = np.concatenate(([0], np.cumsum(np.rint(values * 1e9).astype(np.int64))))
         count = values.size
         mean_ns = float(arrival[-1]) / count

@@ -62,7 +62,7 @@ from reachlab.runtime.core import (
     RuntimeConfig,
     SequentialRuntime,
 )
-from reachlab.runtime.delays import DelayModel, DelaySpec, derive_seed
+from reachlab.runtime.delays import ConstantDelay, DelayModel, DelaySpec, NoDelay, derive_seed
 from reachlab.runtime.link import LinkModel, LinkSpec, link_pair
 from reachlab.sim.controller import Controller, ControllerConfig
 from reachlab.task.actions import ActionTransform, JointCommand
@@ -205,7 +205,7 @@ class _Latency:
     def __init__(self, model: DelayModel) -> None:
         self.model = model
         self.constant_ns: int | None = None
-        if type(model).__name__ in ("NoDelay", "ConstantDelay"):
+        if isinstance(model, NoDelay | ConstantDelay):
             self.constant_ns = round(model.sample() * 1e9)
 
     def next_ns(self) -> int:
