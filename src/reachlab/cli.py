@@ -327,6 +327,11 @@ def experiment(
     minutes: float = typer.Option(None, help="Agent-experience minutes per trial (reduced)."),
     steps: int = typer.Option(None, min=1, help="Agent steps per trial (a tiny study)."),
     batch_episodes: int = typer.Option(None, min=1, help="Episodes per batch (a tiny study)."),
+    reuse: list[Path] = typer.Option(
+        None,
+        help="Copy finished trials of identical settings from this study folder "
+        "instead of running them (simulated time; repeatable).",
+    ),
     list_studies: bool = typer.Option(False, "--list", help="List the built-in studies."),
 ) -> None:
     """Run a study: every setup for every trial; re-running resumes; then the figures."""
@@ -368,14 +373,16 @@ def experiment(
                 bar.update(task, completed=steps_done, total=steps_total, trials=f"{done}/{total}")
 
             outcome = run_study(
-                plan, backend=backend, workers=workers, address=address, progress=show
-            )
+                plan, backend=backend, workers=workers, address=address,
+                reuse=reuse or (), progress=show,
+            )  # fmt: skip
         make_figures(plan.out_dir, study)
     except (ValueError, FileNotFoundError) as error:
         typer.echo(f"reachlab experiment: {error}", err=True)
         raise typer.Exit(code=2) from error
+    reused = f", {len(outcome.reused)} reused" if reuse else ""
     console.print(
-        f"{len(outcome.ran)} trials run, {len(outcome.skipped)} already finished, "
+        f"{len(outcome.ran)} trials run, {len(outcome.skipped)} already finished{reused}, "
         f"{outcome.wall_s / 60:.1f} min"
     )
     console.print((plan.out_dir / "summary.md").read_text(), markup=False)

@@ -149,3 +149,29 @@ def test_the_ray_backend_gives_the_same_results_as_the_local_one(tmp_path: Path)
         assert rows(local.out_dir / relative) == rows(on_ray.out_dir / relative)
     described = json.loads((on_ray.out_dir / "study.json").read_text())
     assert described["study"] == "action-update-delay" and described["trials"] == 2
+
+
+def test_trials_of_identical_settings_are_reused_from_another_study(tmp_path: Path) -> None:
+    link = StudyPlan(load_study("link"), tmp_path / "link", **TINY)
+    run_study(link, workers=2)
+    plan = StudyPlan(load_study("action-update-delay"), tmp_path / "delay", **TINY)
+    outcome = run_study(plan, workers=2, reuse=[tmp_path / "link"])
+    # "no delay" is the wired baseline: copied; the delayed setup has no match: run.
+    assert sorted((t.setup.label, t.seed) for t in outcome.reused) == [
+        ("no delay", 0), ("no delay", 1)
+    ]  # fmt: skip
+    assert sorted(t.setup.label for t in outcome.ran) == ["exponential, mean 80 ms"] * 2
+    for seed in (0, 1):
+        copied = plan.out_dir / "no-delay" / f"trial-{seed}"
+        source = link.out_dir / "wired" / f"trial-{seed}"
+        assert rows(copied / "episodes.csv") == rows(source / "episodes.csv")
+        assert json.loads((copied / "reused.json").read_text())["from"] == str(source.resolve())
+    assert not list(plan.out_dir.rglob(".trial-*"))  # no staging folder left behind
+    # Running again finds everything finished; real time never reuses.
+    again = run_study(plan, workers=2, reuse=[tmp_path / "link"])
+    assert not again.ran and not again.reused and len(again.skipped) == 4
+    with pytest.raises(ValueError, match="reuse needs simulated time"):
+        real_time = StudyPlan(load_study("link"), tmp_path / "rt", clock="real")
+        run_study(real_time, reuse=[link.out_dir])
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        run_study(StudyPlan(load_study("link"), tmp_path / "x", **TINY), reuse=[tmp_path / "none"])

@@ -14,14 +14,22 @@ on an existing cluster, declaring one CPU per trial in simulated time and two in
 time. A Ray task sends its results back (the trial's files, a few hundred kB), so
 they land in ``OUT`` whichever machine ran it. In simulated time both backends give
 identical results.
+
+Reuse: in simulated time a trial is a pure function of its configuration (seed
+included), so ``reuse`` names earlier study folders whose finished trials of the same
+configuration are copied instead of run again (the baseline recurs in most studies).
+A copied trial carries ``reused.json`` naming where it came from. Real time never
+reuses: there a trial is one draw of the wall clock.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import shutil
+import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from multiprocessing import get_context
@@ -103,6 +111,7 @@ class StudyOutcome:
     plan: StudyPlan
     ran: list[Trial] = field(default_factory=list)
     skipped: list[Trial] = field(default_factory=list)
+    reused: list[Trial] = field(default_factory=list)
     wall_s: float = 0.0
 
 
@@ -146,10 +155,13 @@ def run_study(
     backend: str = "local",
     workers: int | None = None,
     address: str | None = None,
+    reuse: Sequence[Path] = (),
     progress: Callable[[int, int, int, int], None] | None = None,
 ) -> StudyOutcome:
     """Run every unfinished trial of ``plan``; ``progress(trials_done, trials_total,
-    steps_done, steps_total)`` is called as trials finish and about once a second."""
+    steps_done, steps_total)`` is called as trials finish and about once a second.
+    Trials not yet started are first looked up among the finished trials under the
+    ``reuse`` folders (simulated time only)."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     real_time = plan.clock == "real" or plan.host is not None
@@ -164,8 +176,15 @@ def run_study(
     trials = plan.trial_list()
     for trial in trials:
         _check_trial(trial)
-    pending = [t for t in trials if not t.finished]
     outcome = StudyOutcome(plan, skipped=[t for t in trials if t.finished])
+    if reuse:
+        if real_time:
+            raise ValueError(
+                "reuse needs simulated time: in real time a trial is not a pure function "
+                "of its configuration"
+            )
+        outcome.reused = _reuse_trials(trials, reuse)
+    pending = [t for t in trials if not t.finished]
     total_steps = sum(t.config.steps for t in trials)
     started = time.perf_counter()
 
@@ -207,6 +226,42 @@ def _check_trial(trial: Trial) -> None:
         raise ValueError(
             f"{trial.run_dir} was started with other settings than the study now gives"
         )
+
+
+def _reuse_trials(trials: list[Trial], folders: Sequence[Path]) -> list[Trial]:
+    """Copy finished trials of identical configuration from ``folders`` into the trials
+    not yet started; return the trials so filled."""
+    finished: dict[TrainConfig, Path] = {}
+    for folder in folders:
+        if not folder.is_dir():
+            raise FileNotFoundError(f"reuse folder {folder} does not exist")
+        for summary in sorted(folder.rglob("summary.json")):
+            config_path = summary.parent / "config.json"
+            if config_path.exists():
+                config = TrainConfig.from_json(config_path.read_text())
+                finished.setdefault(config, summary.parent)
+    reused = []
+    for trial in trials:
+        source = finished.get(trial.config)
+        if trial.run_dir.exists() or source is None:
+            continue  # started (or finished) here already, or nothing to reuse
+        _copy_trial(source, trial.run_dir)
+        reused.append(trial)
+    return reused
+
+
+def _copy_trial(source: Path, run_dir: Path) -> None:
+    """Copy a finished trial's folder whole, then rename it into place, so that an
+    interruption leaves either no trial or a complete one."""
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{run_dir.name}.", dir=run_dir.parent))
+    try:
+        copy = staging / run_dir.name
+        shutil.copytree(source, copy)
+        (copy / "reused.json").write_text(json.dumps({"from": str(source.resolve())}) + "\n")
+        copy.rename(run_dir)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
 
 
 def _steps_done(trial: Trial) -> int:

@@ -225,6 +225,7 @@ class Controller:
     MAX_MESSAGES = 1000
     NOISE_BLOCK_CYCLES = 1024
     """Cycles of current-measurement noise drawn at once."""
+
     def __init__(self, config: ControllerConfig | None = None) -> None:
         self.config = config = config or ControllerConfig()
         self.spec = arm_model.get_arm_spec(config.arm)
@@ -281,9 +282,7 @@ class Controller:
         self._bind_views()
 
         # Motor currents (see "motor currents and heat" below).
-        self._heat_interval_cycles = max(
-            1, round(config.thermal_update_interval_s / self.cycle_s)
-        )
+        self._heat_interval_cycles = max(1, round(config.thermal_update_interval_s / self.cycle_s))
         self._lag_gain = 1.0 - math.exp(-self.cycle_s / config.current_lag_s)
         self._heat_cycles = 0  # cycles into the current thermal interval
         self._lagged = np.zeros(6)  # i_actual * k: the joint torque through the lag

@@ -136,9 +136,7 @@ class Layout:
         array = np.asarray(value, dtype=np.float64)
         expected_shape = () if spec.count == 1 else (spec.count,)
         if array.shape != expected_shape and not (spec.count == 1 and array.shape == (1,)):
-            raise ValueError(
-                f"field {name!r} holds {spec.count} value(s), got shape {array.shape}"
-            )
+            raise ValueError(f"field {name!r} holds {spec.count} value(s), got shape {array.shape}")
         record[name] = array.reshape(expected_shape)
 
     def unpack(self, packet: bytes | bytearray | memoryview) -> np.void:
@@ -156,8 +154,8 @@ class Layout:
         # astype(); the native record shares the wire record's offsets.
         record = np.empty(1, dtype=self.native_dtype)
         raw = record.view(np.uint8)
-        raw[HEADER_SIZE:] = np.frombuffer(packet, ">f8", offset=HEADER_SIZE).astype("=f8").view(
-            np.uint8
+        raw[HEADER_SIZE:] = (
+            np.frombuffer(packet, ">f8", offset=HEADER_SIZE).astype("=f8").view(np.uint8)
         )
         record["message_size"] = declared
         return record[0]
