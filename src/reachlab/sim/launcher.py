@@ -24,6 +24,7 @@ class SimulatorPorts:
     realtime: int
     realtime_readonly: int
     dashboard: int
+    rtde: int
 
 
 class SimulatorProcess:
@@ -102,6 +103,7 @@ def _serve(
             ports[Service.REALTIME],
             ports[Service.REALTIME_READONLY],
             ports[Service.DASHBOARD],
+            ports[Service.RTDE],
         )
     )
     try:

@@ -1,14 +1,17 @@
-"""The simulated UR5's TCP servers: real-time 30003/30013, secondary 30002, dashboard 29999.
+"""The simulated UR5's TCP servers: real-time 30003/30013, RTDE 30004, secondary 30002,
+dashboard 29999.
 
 :class:`SimulatedRobot` runs a :class:`~reachlab.sim.controller.Controller` on the
 wall clock and serves it the way URControl does:
 
 - a *cycle thread* steps the controller once per control cycle on a deadline
   schedule (``t0 + k * cycle``, so timing errors never accumulate) and sends each
-  cycle's real-time packet to every client of 30003 and 30013, and robot-state and
-  robot messages at 10 Hz to every client of 30002;
+  cycle's real-time packet to every client of 30003 and 30013, the RTDE data
+  packages due to every started client of 30004 (:mod:`reachlab.sim.rtde`), and
+  robot-state and robot messages at 10 Hz to every client of 30002;
 - an *I/O thread* (one ``selectors`` loop for every socket) accepts clients, reads
-  URScript from 30003 and 30002 and dashboard requests from 29999, and parses
+  URScript from 30003 and 30002, RTDE requests from 30004 and dashboard requests
+  from 29999, and parses
   scripts outside the controller lock, so a flood of garbage never holds up a cycle.
 
 Clients never share fate: sockets are non-blocking, each client has its own
@@ -33,7 +36,8 @@ from dataclasses import dataclass, field
 from enum import Enum
 
 from reachlab.sim.controller import Controller, ControllerConfig, ControllerMessage, MessageKind
-from reachlab.ur import dashboard, primary, urscript
+from reachlab.sim.rtde import CycleSample, RegisterBank, RTDESession
+from reachlab.ur import dashboard, primary, rtde, urscript
 from reachlab.ur.codes import RobotMode, SafetyMode
 
 log = logging.getLogger(__name__)
@@ -52,6 +56,7 @@ class ServerConfig:
     realtime_readonly_port: int = 30013
     secondary_port: int = 30002
     dashboard_port: int = 29999
+    rtde_port: int = rtde.PORT
     client_backlog_bytes: int = 32 * 1024
     """Unsent bytes one client may accumulate (beyond the kernel's send buffer) before
     new packets are dropped for it: about 30 real-time packets."""
@@ -67,7 +72,7 @@ class ServerConfig:
         embedded robots that must not collide with a simulator on the UR ports."""
         free = dict.fromkeys(
             ("primary_port", "secondary_port", "realtime_port", "realtime_readonly_port",
-             "dashboard_port"),
+             "dashboard_port", "rtde_port"),
             0,
         )  # fmt: skip
         return cls(host=host, **{**free, **ports})
@@ -75,7 +80,7 @@ class ServerConfig:
     def __post_init__(self) -> None:
         for name in (
             "primary_port", "realtime_port", "realtime_readonly_port", "secondary_port",
-            "dashboard_port",
+            "dashboard_port", "rtde_port",
         ):  # fmt: skip
             port = getattr(self, name)
             if not 0 <= port <= 65535:
@@ -88,6 +93,7 @@ class Service(Enum):
     REALTIME = "real-time"
     REALTIME_READONLY = "real-time (read-only)"
     DASHBOARD = "dashboard"
+    RTDE = "RTDE"
 
 
 _SCRIPT_SERVICES = (Service.PRIMARY, Service.SECONDARY, Service.REALTIME)
@@ -167,6 +173,7 @@ class _Client:
     lock: threading.Lock = field(default_factory=threading.Lock)
     assembler: ScriptAssembler | None = None
     line_buffer: bytearray = field(default_factory=bytearray)
+    rtde: RTDESession | None = None
     dropped_packets: int = 0
     closed: bool = False
 
@@ -181,6 +188,8 @@ class ServerStats:
     scripts_received: int = 0
     script_errors: int = 0
     packets_dropped_for_slow_clients: int = 0
+    rtde_packages_sent: int = 0
+    rtde_protocol_errors: int = 0
 
 
 class _DashboardBackend:
@@ -254,6 +263,8 @@ class SimulatedRobot:
         cycle = self.controller.cycle_s
         self._secondary_every = max(1, round(SECONDARY_STATE_PERIOD_S / cycle))
         self._version_message = primary.version_message(*self.controller.full_software_version())
+        self.registers = RegisterBank()
+        """The RTDE input registers (shared by every RTDE client)."""
 
     # --- lifecycle ------------------------------------------------------------------
 
@@ -275,6 +286,7 @@ class SimulatedRobot:
             Service.REALTIME: self.config.realtime_port,
             Service.REALTIME_READONLY: self.config.realtime_readonly_port,
             Service.DASHBOARD: self.config.dashboard_port,
+            Service.RTDE: self.config.rtde_port,
         }
         try:
             for service, port in wanted.items():
@@ -368,6 +380,7 @@ class SimulatedRobot:
                 if boundary % self._secondary_every == 0
                 else b""
             )
+            sample = self._rtde_sample(packet) if self._rtde_streaming else None
         self.stats.cycles += 1
         # UR sends robot messages (errors, texts) on the primary interface only.
         primary_bytes = b"".join(robot_message(m) for m in messages) + state
@@ -381,6 +394,24 @@ class SimulatedRobot:
                 self._queue(client, primary_bytes)
             elif client.service is Service.SECONDARY and state:
                 self._queue(client, state)
+            elif client.rtde is not None and client.rtde.started and sample is not None:
+                packages = client.rtde.packages_due(sample)
+                if packages and self._queue(client, packages):
+                    self.stats.rtde_packages_sent += 1
+
+    def _rtde_sample(self, packet: bytes) -> CycleSample:
+        """What this cycle's RTDE data packages draw on (under the controller lock)."""
+        controller = self.controller
+        return CycleSample(
+            controller.layout.unpack(packet), controller.program_state().state == "PLAYING",
+            int(controller.robot_mode), int(controller.safety_mode),
+        )  # fmt: skip
+
+    @property
+    def _rtde_streaming(self) -> bool:
+        """Whether any RTDE client is synchronizing (the cycle then samples its state)."""
+        with self._clients_lock:
+            return any(c.rtde is not None and c.rtde.started for c in self._clients)
 
     # --- sending --------------------------------------------------------------------
 
@@ -435,6 +466,11 @@ class SimulatedRobot:
         client = _Client(sock, service, f"{address[0]}:{address[1]}")
         if service in _SCRIPT_SERVICES:
             client.assembler = ScriptAssembler(self.config.max_script_bytes)
+        elif service is Service.RTDE:
+            client.rtde = RTDESession(
+                client.peer, self.controller.full_software_version(), self.controller.cycle_s,
+                self.controller.layout.dtype.names, self.registers,
+            )  # fmt: skip
         self._selector.register(sock, selectors.EVENT_READ, client)
         with self._clients_lock:
             self._clients.add(client)
@@ -459,6 +495,8 @@ class SimulatedRobot:
         arrival_s = self.controller_time_now()
         if client.service is Service.DASHBOARD:
             self._answer_dashboard(client, data)
+        elif client.rtde is not None:
+            self._answer_rtde(client, data)
         elif client.assembler is not None:
             programs, discarded = client.assembler.feed(data)
             if discarded:
@@ -503,7 +541,21 @@ class SimulatedRobot:
             client.line_buffer.clear()
             self._queue(client, dashboard.not_understood_reply("<line too long>").encode() + b"\n")
 
+    def _answer_rtde(self, client: _Client, data: bytes) -> None:
+        assert client.rtde is not None
+        try:
+            replies = client.rtde.receive(data)
+        except rtde.RTDEProtocolError as error:
+            self.stats.rtde_protocol_errors += 1
+            log.warning("RTDE client %s broke the protocol: %s; closing it", client.peer, error)
+            self._close(client, reason=f"protocol error: {error}")
+            return
+        if replies:
+            self._queue(client, replies)
+
     def _close(self, client: _Client, reason: str | None) -> None:
+        if client.rtde is not None:
+            client.rtde.close()
         with client.lock:
             client.closed = True
         with contextlib.suppress(KeyError, ValueError):

@@ -1,0 +1,344 @@
+"""The simulated controller's RTDE service: one session per client, data drawn from each cycle.
+
+:class:`RTDESession` is one client's side of the protocol, free of sockets: the
+server feeds it received bytes (:meth:`RTDESession.receive`, which returns the
+replies) and, once per control cycle, asks it for the data packages due
+(:meth:`RTDESession.packages_due`). A message that breaks the protocol raises
+:class:`~reachlab.ur.rtde.RTDEProtocolError`; the server then closes that client's
+connection alone.
+
+What the controller does, this does:
+
+- version negotiation (versions 1 and 2; without one, version 1), the controller
+  version, text messages both ways;
+- output recipes with UR's names and types at a requested frequency up to the
+  controller's (125 Hz CB3, 500 Hz e-Series), several per client in version 2,
+  ``NOT_FOUND`` for a name it does not know or that is newer than the simulated
+  software (e.g. ``elbow_position`` before 3.5);
+- input recipes for the general-purpose registers, ``IN_USE`` for a register another
+  client's recipe holds; the values are kept in :class:`RegisterBank` and readable
+  through output recipes;
+- start and pause; data keeps streaming whatever the robot does (idle, stopped,
+  protective stop), since clients time out when it stops.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import struct
+import threading
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from reachlab.ur import rtde
+from reachlab.ur.codes import RobotMode, SafetyMode
+from reachlab.ur.rtde import Command, RTDEProtocolError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class CycleSample:
+    """What one cycle's data packages draw on: the real-time packet and a few flags."""
+
+    packet: np.void
+    """The cycle's real-time packet record (native byte order)."""
+    program_running: bool
+    robot_mode: int
+    safety_mode: int
+
+
+class RegisterBank:
+    """The general-purpose input registers clients write, and their claims.
+
+    An input can be in one input recipe at a time, across every client; the claim ends
+    with the client's connection (the value stays, as on the controller).
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._values: dict[str, object] = {}
+        self._owners: dict[str, object] = {}
+
+    def value(self, name: str) -> object:
+        return self._values.get(name, _zero(rtde.OUTPUTS[name]))
+
+    def set(self, names: Sequence[str], values: Sequence[object]) -> None:
+        with self._lock:
+            self._values.update(zip(names, values, strict=True))
+
+    def claim(self, owner: object, names: Sequence[str]) -> list[str]:
+        """Claim every name for ``owner`` or none; returns the names held by others."""
+        with self._lock:
+            taken = [n for n in names if self._owners.get(n, owner) is not owner]
+            if not taken:
+                self._owners.update(dict.fromkeys(names, owner))
+            return taken
+
+    def release(self, owner: object) -> None:
+        with self._lock:
+            for name in [n for n, o in self._owners.items() if o is owner]:
+                del self._owners[name]
+
+
+_FLOATING = frozenset(("DOUBLE", "VECTOR3D", "VECTOR6D"))
+
+
+def _zero(kind: str) -> object:
+    width = rtde.TYPE_WIDTHS[kind]
+    scalar: object = 0.0 if kind in _FLOATING else (False if kind == "BOOL" else 0)
+    return scalar if width == 1 else (scalar,) * width
+
+
+# --- how each output variable gets its value -------------------------------------------
+
+Getter = Callable[[CycleSample], object]
+
+
+def _status_bits(sample: CycleSample) -> int:
+    """robot_status_bits: 0 power on, 1 program running (2, 3: buttons, never pressed)."""
+    powered = sample.robot_mode not in (RobotMode.POWER_OFF, RobotMode.DISCONNECTED)
+    return int(powered) | (int(sample.program_running) << 1)
+
+
+_SAFETY_BITS = {
+    SafetyMode.NORMAL: 1 << 0,
+    SafetyMode.REDUCED: 1 << 1,
+    SafetyMode.PROTECTIVE_STOP: (1 << 2) | (1 << 10),
+    SafetyMode.RECOVERY: 1 << 3,
+    SafetyMode.SAFEGUARD_STOP: (1 << 4) | (1 << 10),
+    SafetyMode.SYSTEM_EMERGENCY_STOP: (1 << 5) | (1 << 7) | (1 << 10),
+    SafetyMode.ROBOT_EMERGENCY_STOP: (1 << 6) | (1 << 7) | (1 << 10),
+    SafetyMode.VIOLATION: 1 << 8,
+    SafetyMode.FAULT: 1 << 9,
+}
+"""safety_status_bits per safety mode: 0 normal, 1 reduced, 2 protective stop,
+3 recovery, 4 safeguard stop, 5 system and 6 robot emergency stop, 7 any emergency
+stop, 8 violation, 9 fault, 10 stopped for safety."""
+
+
+def _safety_bits(sample: CycleSample) -> int:
+    return _SAFETY_BITS.get(SafetyMode(sample.safety_mode), 0)
+
+
+def _runtime_state(sample: CycleSample) -> int:
+    return rtde.RUNTIME_STATE_PLAYING if sample.program_running else rtde.RUNTIME_STATE_STOPPED
+
+
+def _packet_getter(field_name: str, kind: str) -> Getter:
+    width = rtde.TYPE_WIDTHS[kind]
+    integer = kind not in _FLOATING
+    if width == 1:
+        if integer:
+            return lambda sample: int(sample.packet[field_name])
+        return lambda sample: float(sample.packet[field_name])
+    if integer:
+        return lambda sample: tuple(int(v) for v in sample.packet[field_name].tolist())
+    return lambda sample: tuple(sample.packet[field_name].tolist())
+
+
+_COMPUTED: dict[str, Getter] = {
+    "runtime_state": _runtime_state,
+    "robot_status_bits": _status_bits,
+    "safety_status_bits": _safety_bits,
+    "target_speed_fraction": lambda sample: 1.0,  # the speed slider stays at 100 %
+}
+
+
+def output_getter(
+    name: str, packet_fields: Sequence[str], registers: RegisterBank
+) -> Getter | None:
+    """How to fill output variable ``name`` each cycle, or None if this controller does
+    not have it (an unknown name, or a packet quantity newer than its software)."""
+    kind = rtde.OUTPUTS.get(name)
+    if kind is None:
+        return None
+    if name in _COMPUTED:
+        return _COMPUTED[name]
+    packet_field = rtde.REALTIME_FIELDS.get(name)
+    if packet_field is not None:
+        if packet_field in packet_fields:
+            return _packet_getter(packet_field, kind)
+        return None
+    if name.startswith("input_"):
+        return lambda sample: registers.value(name)
+    value = _zero(kind)  # I/O, tool, output registers: nothing drives them here
+    return lambda sample: value
+
+
+# --- one client -------------------------------------------------------------------------
+
+
+@dataclass
+class _OutputStream:
+    recipe: rtde.Recipe
+    getters: tuple[Getter, ...]
+    cycles_per_package: float
+    phase: float = 0.0
+    """Cycles accumulated towards the next package (due at ``cycles_per_package``)."""
+
+
+class RTDESession:
+    """One RTDE client's protocol state (see the module docstring)."""
+
+    def __init__(
+        self,
+        peer: str,
+        version: tuple[int, int, int, int],
+        cycle_s: float,
+        packet_fields: Sequence[str],
+        registers: RegisterBank,
+    ) -> None:
+        self.peer = peer
+        self.version = version
+        self.cycle_s = cycle_s
+        self.max_frequency_hz = rtde.max_frequency_hz(version[0])
+        self.packet_fields = tuple(packet_fields)
+        self.registers = registers
+        self.protocol_version = 1
+        self.started = False
+        self._outputs: tuple[_OutputStream, ...] = ()
+        self._inputs: dict[int, rtde.Recipe] = {}
+        self._next_recipe_id = 1
+        self._reader = rtde.MessageReader()
+
+    # --- from the client (I/O thread) ------------------------------------------------
+
+    def receive(self, data: bytes) -> bytes:
+        """Take received bytes; return the replies. Raises RTDEProtocolError."""
+        replies = []
+        for kind, payload in self._reader.feed(data):
+            replies.append(self._handle(kind, payload))
+        return b"".join(replies)
+
+    def close(self) -> None:
+        self.started = False
+        self.registers.release(self)
+
+    def _handle(self, kind: int, payload: bytes) -> bytes:
+        if kind == Command.REQUEST_PROTOCOL_VERSION:
+            if len(payload) != 2:
+                raise RTDEProtocolError(f"protocol request of {len(payload)} bytes, not 2")
+            (requested,) = struct.unpack(">H", payload)
+            accepted = requested in (1, 2) and not self.started
+            if accepted:
+                self.protocol_version = requested
+            return rtde.message(kind, bytes((int(accepted),)))
+        if kind == Command.GET_URCONTROL_VERSION:
+            return rtde.message(kind, struct.pack(">IIII", *self.version))
+        if kind == Command.TEXT_MESSAGE:
+            text, source, level = rtde.decode_text_message(payload, self.protocol_version)
+            log.info("RTDE message from %s (%s, level %d): %s", self.peer, source, level, text)
+            return b""
+        if kind == Command.CONTROL_PACKAGE_SETUP_OUTPUTS:
+            return self._setup_outputs(payload)
+        if kind == Command.CONTROL_PACKAGE_SETUP_INPUTS:
+            return self._setup_inputs(payload)
+        if kind == Command.CONTROL_PACKAGE_START:
+            for stream in self._outputs:  # the first package goes out on the next cycle
+                stream.phase = stream.cycles_per_package - 1.0
+            self.started = bool(self._outputs or self._inputs)
+            return rtde.message(kind, bytes((int(self.started),)))
+        if kind == Command.CONTROL_PACKAGE_PAUSE:
+            self.started = False
+            return rtde.message(kind, b"\x01")
+        if kind == Command.DATA_PACKAGE:
+            self._take_inputs(payload)
+            return b""
+        raise RTDEProtocolError(f"unknown message type {kind}")
+
+    def _refuse(self, kind: int, types: Sequence[str], reason: str) -> bytes:
+        """A failed setup: recipe id 0, with the types so the client sees why. The
+        reason is logged, not sent: clients expect the reply and nothing else until
+        synchronization starts."""
+        log.info("RTDE setup from %s refused: %s", self.peer, reason)
+        return rtde.encode_setup_reply(kind, 0, types)
+
+    def _setup_outputs(self, payload: bytes) -> bytes:
+        kind = Command.CONTROL_PACKAGE_SETUP_OUTPUTS
+        frequency, names = rtde.decode_setup_outputs(payload, self.protocol_version)
+        getters = [output_getter(n, self.packet_fields, self.registers) for n in names]
+        types = [
+            rtde.OUTPUTS[n] if g else rtde.NOT_FOUND for n, g in zip(names, getters, strict=True)
+        ]
+        if frequency is None:
+            frequency = self.max_frequency_hz
+        if self.started:
+            return self._refuse(kind, types, "setup while synchronizing: pause first")
+        if len(payload) > rtde.MAX_NAMES_BYTES + 8:
+            return self._refuse(kind, types, f"over {rtde.MAX_NAMES_BYTES} bytes of names")
+        if not (math.isfinite(frequency) and 0 < frequency <= self.max_frequency_hz):
+            return self._refuse(
+                kind, types,
+                f"frequency {frequency} Hz outside (0, {self.max_frequency_hz:g}] Hz",
+            )  # fmt: skip
+        if rtde.NOT_FOUND in types:
+            return self._refuse(kind, types, "unknown variables")
+        recipe_id = self._new_recipe_id()
+        if recipe_id == 0:
+            return self._refuse(kind, types, "no recipe ids left")
+        stream = _OutputStream(
+            rtde.Recipe(recipe_id, tuple(names), tuple(types)),
+            tuple(g for g in getters if g is not None),
+            cycles_per_package=1.0 / (frequency * self.cycle_s),
+        )
+        # Version 1 has one output recipe; version 2 any number (each at its frequency).
+        previous = self._outputs if self.protocol_version >= 2 else ()
+        self._outputs = (*previous, stream)
+        return rtde.encode_setup_reply(kind, recipe_id, types)
+
+    def _setup_inputs(self, payload: bytes) -> bytes:
+        kind = Command.CONTROL_PACKAGE_SETUP_INPUTS
+        names = rtde.parse_names(payload)
+        types = [rtde.INPUTS.get(n, rtde.NOT_FOUND) for n in names]
+        if self.started:
+            return self._refuse(kind, types, "setup while synchronizing: pause first")
+        if rtde.NOT_FOUND in types:
+            return self._refuse(kind, types, "unknown or unsupported inputs")
+        taken = set(self.registers.claim(self, names))
+        if taken:
+            types = [rtde.IN_USE if n in taken else t for n, t in zip(names, types, strict=True)]
+            return self._refuse(kind, types, f"inputs held by another client: {sorted(taken)}")
+        recipe_id = self._new_recipe_id()
+        if recipe_id == 0:
+            return self._refuse(kind, types, "no recipe ids left")
+        self._inputs[recipe_id] = rtde.Recipe(recipe_id, tuple(names), tuple(types))
+        return rtde.encode_setup_reply(kind, recipe_id, types)
+
+    def _take_inputs(self, payload: bytes) -> None:
+        if not payload:
+            raise RTDEProtocolError("data package without a recipe id")
+        recipe = self._inputs.get(payload[0])
+        if recipe is None:
+            raise RTDEProtocolError(f"data package for unknown input recipe {payload[0]}")
+        values = recipe.unpack(payload)
+        for name, kind, value in zip(recipe.names, recipe.types, values, strict=True):
+            if kind == "DOUBLE" and not math.isfinite(value):  # type: ignore[arg-type]
+                raise RTDEProtocolError(f"{name} = {value}: not a finite number")
+        self.registers.set(recipe.names, values)
+
+    def _new_recipe_id(self) -> int:
+        if self._next_recipe_id > 255:
+            return 0
+        self._next_recipe_id += 1
+        return self._next_recipe_id - 1
+
+    # --- each cycle (cycle thread) ---------------------------------------------------
+
+    def packages_due(self, sample: CycleSample) -> bytes:
+        """The data packages this cycle owes the client (none unless started)."""
+        if not self.started:
+            return b""
+        out = []
+        for stream in self._outputs:
+            stream.phase += 1.0
+            if stream.phase >= stream.cycles_per_package - 1e-9:
+                stream.phase -= stream.cycles_per_package
+                out.append(stream.recipe.pack([get(sample) for get in stream.getters]))
+        return b"".join(out)
+
+
+__all__ = ["CycleSample", "RTDESession", "RegisterBank", "output_getter"]
