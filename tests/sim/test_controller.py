@@ -948,7 +948,6 @@ def test_cb3_software_version_picks_layout():
     [
         ({"physics_timestep_s": 0.003}, ["physics_timestep_s"]),
         ({"arm": "ur5e", "physics_timestep_s": 0.0015}, ["physics_timestep_s"]),
-        ({"arm": "ur5", "software_version": "5.9"}, ["software_version", "ur5"]),
         ({"arm": "ur5e", "software_version": "3.3"}, ["software_version", "ur5e"]),
         ({"arm": "ur10"}, ["ur10"]),
         ({"software_version": "3.99"}, ["3.99"]),
@@ -986,6 +985,10 @@ def test_config_is_frozen_and_defaults_match_the_documentation():
     assert config.cycle_s == 0.008
     assert config.resolved_software_version == "3.3"
     assert ControllerConfig(arm="ur5e").resolved_software_version == "5.9"
+    # The UR5 arm on e-Series timing: a 2 ms cycle and 5.x packets, the UR5's kinematics.
+    e_timing = ControllerConfig(arm="ur5", software_version="5.9")
+    assert e_timing.cycle_s == 0.002
+    assert Controller(e_timing).layout.size == 1140
     with pytest.raises(dataclasses.FrozenInstanceError):
         config.compile_time_s = 0.0  # type: ignore[misc]
 

@@ -1,9 +1,13 @@
 """The robot communication process: one OS process per robot, a sensor and an actuator thread.
 
 :class:`RobotDriver` lives in the RL process. ``start()`` spawns the driver process,
-which connects to the controller's real-time interface (port 30003) and runs
+which connects to the controller's real-time interface (port 30003) or, with
+``transport="rtde"``, to its RTDE interface (port 30004; commands then go as URScript
+to the secondary interface, port 30002), and runs
 
-- a **sensor thread**: receives the stream, frames it (:class:`StreamFramer`),
+- a **sensor thread**: receives the stream, frames it (:class:`StreamFramer`; over
+  RTDE it negotiates, sets up an output recipe of what the task needs and turns each
+  data package into the real-time packet it stands for, :class:`rtde.PacketBuilder`),
   timestamps every packet on arrival (``time.monotonic_ns``), detects dropped
   packets (gaps in the controller ``time`` field) and late ones (arriving later than
   the fastest path by more than ``late_threshold_s``), and publishes each packet to
@@ -30,6 +34,7 @@ import contextlib
 import math
 import multiprocessing
 import os
+import selectors
 import socket
 import struct
 import threading
@@ -54,11 +59,14 @@ from reachlab.driver.buffers import (
 )
 from reachlab.driver.timing import TimingLogWriter, fresh_log_directory
 from reachlab.runtime.delays import DelaySpec, derive_seed
-from reachlab.ur import protocol, urscript
+from reachlab.ur import protocol, rtde, urscript
 from reachlab.ur.dashboard import DashboardClient, DashboardError
 
 _TIME = struct.Struct(">d")
 _KNOWN_CYCLES_S = (0.002, 0.008)
+TRANSPORTS = ("realtime", "rtde")
+_RTDE_REQUIRED = ("timestamp", "actual_q", "actual_qd", "target_q", "target_qd", "safety_mode")
+"""Without these the task cannot run; the rest of the driver's recipe is best effort."""
 
 
 @dataclass(frozen=True)
@@ -68,6 +76,14 @@ class DriverConfig:
     host: str = "127.0.0.1"
     realtime_port: int = 30003
     dashboard_port: int = 29999
+    transport: str = "realtime"
+    """Where state comes from: ``"realtime"`` (port ``realtime_port``, which also takes
+    the commands) or ``"rtde"`` (port ``rtde_port``; commands go to ``script_port``)."""
+    rtde_port: int = rtde.PORT
+    script_port: int = 30002
+    """Where URScript commands go with the RTDE transport (the secondary interface)."""
+    rtde_frequency_hz: float | None = None
+    """RTDE output frequency (None: the controller's highest, 125 Hz CB3, 500 Hz e-Series)."""
     name: str = "robot"
     """A label for logs and timing files (one driver per device)."""
     actuation: str = "packet"
@@ -110,7 +126,17 @@ class DriverConfig:
             "packet_timeout_s", "reconnect_initial_s", "reconnect_max_s",
         )  # fmt: skip
         DelaySpec.parse(self.actuation_delay)  # raises naming the allowed forms
-        for name in ("realtime_port", "dashboard_port"):
+        if self.transport not in TRANSPORTS:
+            raise ValueError(
+                f"DriverConfig.transport must be one of {TRANSPORTS}, got {self.transport!r}"
+            )
+        if self.rtde_frequency_hz is not None and not (
+            math.isfinite(self.rtde_frequency_hz) and self.rtde_frequency_hz > 0
+        ):
+            raise ValueError(
+                f"DriverConfig.rtde_frequency_hz must be positive, got {self.rtde_frequency_hz}"
+            )
+        for name in ("realtime_port", "dashboard_port", "rtde_port", "script_port"):
             port = getattr(self, name)
             if not 0 < port <= 65535:
                 raise ValueError(f"DriverConfig.{name} must be in 1..65535, got {port}")
@@ -355,7 +381,10 @@ class _Driver:
                 run_name=config.name,
                 metadata={
                     "host": config.host,
-                    "port": config.realtime_port,
+                    "transport": config.transport,
+                    "port": config.realtime_port
+                    if config.transport == "realtime"
+                    else config.rtde_port,
                     "actuation": config.actuation,
                     "actuation_delay": config.actuation_delay,
                     "watchdog_timeout_s": config.watchdog_timeout_s,
@@ -386,6 +415,7 @@ class _Driver:
         self.last_error = ""
         self.send_latency_ns: list[int] = []
         self.thread_failed = threading.Event()
+        self._rtde: _RTDESetup  # set by each RTDE connection (transport="rtde")
 
     # --- supervisor -----------------------------------------------------------------
 
@@ -496,93 +526,127 @@ class _Driver:
         while not self.stopping.is_set():
             self.link_state = LinkState.CONNECTING
             try:
-                sock = socket.create_connection(
-                    (self.config.host, self.config.realtime_port), self.config.connect_timeout_s
-                )
-            except OSError as error:
-                self.last_error = f"connect {self.config.host}:{self.config.realtime_port}: {error}"
+                state_socket, command_socket = self._connect()
+            except (OSError, rtde.RTDEProtocolError, DriverError) as error:
+                self.last_error = str(error)
                 self.link_state = LinkState.DISCONNECTED
                 self.stopping.wait(backoff)
                 backoff = min(backoff * 2, self.config.reconnect_max_s)
                 continue
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            sock.settimeout(self.config.packet_timeout_s)
             with self.socket_lock:
-                self.socket = sock
+                self.socket = command_socket
             if not first_connection:
                 self.counters["reconnects"] += 1
             first_connection = False
             try:
-                if self._stream(sock):
+                if self._stream(state_socket, command_socket):
                     backoff = self.config.reconnect_initial_s  # it worked for a while
             finally:
                 with self.socket_lock:
                     self.socket = None
-                sock.close()
+                for sock in {state_socket, command_socket}:
+                    sock.close()
             if not self.stopping.is_set():
                 self.link_state = LinkState.DISCONNECTED
                 self.stopping.wait(backoff)
                 backoff = min(backoff * 2, self.config.reconnect_max_s)
 
-    def _stream(self, sock: socket.socket) -> bool:
-        """Read packets until the connection fails; True if any packet arrived."""
+    def _open(self, port: int) -> socket.socket:
+        config = self.config
+        try:
+            sock = socket.create_connection((config.host, port), config.connect_timeout_s)
+        except OSError as error:
+            raise OSError(f"connect {config.host}:{port}: {error}") from error
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        sock.settimeout(config.packet_timeout_s)
+        return sock
+
+    def _connect(self) -> tuple[socket.socket, socket.socket]:
+        """The socket state arrives on and the one commands leave by (the same one on
+        the real-time interface)."""
+        if self.config.transport == "realtime":
+            sock = self._open(self.config.realtime_port)
+            return sock, sock
+        state = self._open(self.config.rtde_port)
+        try:
+            self._rtde = _RTDESetup.negotiate(state, self.config)
+            commands = self._open(self.config.script_port)
+        except BaseException:
+            state.close()
+            raise
+        return state, commands
+
+    def _stream(self, sock: socket.socket, command_socket: socket.socket) -> bool:
+        """Read state until the connection fails; True if any packet arrived."""
+        publisher = _PacketPublisher(self)
+        if self.config.transport == "rtde":
+            publisher.cycle_s = self.cycle_s = 1.0 / self._rtde.frequency_hz
+            return self._stream_rtde(sock, command_socket, publisher)
         framer = protocol.StreamFramer(self.config.packet_sizes)
-        previous_time: float | None = None
-        cycle_s = self.cycle_s
-        cycle_samples: list[float] = []
-        fastest_offset = math.inf
-        late_threshold = self.config.late_threshold_s
-        got_any = False
         while not self.stopping.is_set():
-            try:
-                data = sock.recv(65536)
-            except TimeoutError:
-                self.last_error = f"no data for {self.config.packet_timeout_s} s"
-                return got_any
-            except OSError as error:
-                self.last_error = f"receive failed: {error}"
-                return got_any
+            data = self._receive(sock)
+            if data is None:
+                return publisher.got_any
             arrival_ns = time.monotonic_ns()
-            if not data:
-                self.last_error = "the controller closed the connection"
-                return got_any
             packets = framer.feed(data)
             self.counters["framer_discarded_bytes"] = framer.stats.discarded_bytes
             for packet in packets:
-                controller_time = _TIME.unpack_from(packet, 4)[0]
-                flags = 0
-                dropped = 0
-                if previous_time is not None:
-                    step = controller_time - previous_time
-                    if not cycle_s and step > 0:
-                        cycle_samples.append(step)
-                        if len(cycle_samples) >= 5:
-                            cycle_s = _nominal_cycle(cycle_samples)
-                            self.cycle_s = cycle_s
-                    if cycle_s and step > 1.5 * cycle_s:
-                        dropped = round(step / cycle_s) - 1
-                        flags |= 1
-                previous_time = controller_time
-                # Late: slower than the fastest path seen between controller and us.
-                offset = arrival_ns / 1e9 - controller_time
-                fastest_offset = min(fastest_offset, offset)
-                threshold = late_threshold if late_threshold is not None else 0.5 * cycle_s
-                if cycle_s and offset - fastest_offset > threshold:
-                    flags |= 2
-                    self.counters["late"] += 1
-                seq = self.packets.write(packet, arrival_ns, controller_time, flags)
-                self.counters["packets"] += 1
-                self.counters["dropped"] += dropped
-                self.layout_size = len(packet)
-                if self.log is not None:
-                    self.log.add_packet(seq, arrival_ns, controller_time, dropped, flags)
-                with self.trigger:
-                    self.trigger_packet_seq = seq
-                    self.trigger_packet_ns = arrival_ns
-                    self.trigger.notify()
-                got_any = True
-                self.link_state = LinkState.CONNECTED
-        return got_any
+                publisher.publish(packet, arrival_ns)
+        return publisher.got_any
+
+    def _receive(self, sock: socket.socket) -> bytes | None:
+        """The next bytes from the controller, or None (with the reason) if the
+        connection is lost."""
+        try:
+            data = sock.recv(65536)
+        except TimeoutError:
+            self.last_error = f"no data for {self.config.packet_timeout_s} s"
+            return None
+        except OSError as error:
+            self.last_error = f"receive failed: {error}"
+            return None
+        if not data:
+            self.last_error = "the controller closed the connection"
+            return None
+        return data
+
+    def _stream_rtde(
+        self, sock: socket.socket, command_socket: socket.socket, publisher: _PacketPublisher
+    ) -> bool:
+        setup = self._rtde
+        reader = setup.reader
+        # The script socket is the secondary interface: it streams robot state at
+        # 10 Hz, which is read and dropped so that its buffers never fill.
+        watched = selectors.DefaultSelector()
+        watched.register(sock, selectors.EVENT_READ, "state")
+        watched.register(command_socket, selectors.EVENT_READ, "commands")
+        try:
+            while not self.stopping.is_set():
+                ready = watched.select(self.config.packet_timeout_s)
+                if not ready:
+                    self.last_error = f"no data for {self.config.packet_timeout_s} s"
+                    return publisher.got_any
+                for key, _ in ready:
+                    data = self._receive(key.fileobj)  # type: ignore[arg-type]
+                    if data is None:
+                        return publisher.got_any
+                    if key.data != "state":
+                        continue
+                    arrival_ns = time.monotonic_ns()
+                    try:
+                        messages = reader.feed(data)
+                    except rtde.RTDEProtocolError as error:
+                        self.last_error = f"RTDE stream broken: {error}"
+                        return publisher.got_any
+                    for kind, payload in messages:
+                        if kind == rtde.Command.DATA_PACKAGE and payload[:1] == setup.recipe_id:
+                            publisher.publish(setup.builder.build(payload), arrival_ns)
+                        elif kind == rtde.Command.TEXT_MESSAGE:
+                            text, _, _ = rtde.decode_text_message(payload, rtde.PROTOCOL_VERSION)
+                            self.last_error = f"RTDE: {text}"
+        finally:
+            watched.close()
+        return publisher.got_any
 
     # --- actuator thread ------------------------------------------------------------
 
@@ -676,6 +740,117 @@ class _Driver:
                     self.last_error = "protective stop unlock refused (within 5 s of the stop)"
         except DashboardError as error:
             self.last_error = f"dashboard: {error}"
+
+
+class _PacketPublisher:
+    """Per connection: checks each packet's timing and publishes it to the ring."""
+
+    def __init__(self, driver: _Driver) -> None:
+        self.driver = driver
+        self.cycle_s = driver.cycle_s
+        self.previous_time: float | None = None
+        self.cycle_samples: list[float] = []
+        self.fastest_offset = math.inf
+        self.got_any = False
+
+    def publish(self, packet: bytes, arrival_ns: int) -> None:
+        driver = self.driver
+        controller_time = _TIME.unpack_from(packet, 4)[0]
+        flags = 0
+        dropped = 0
+        if self.previous_time is not None:
+            step = controller_time - self.previous_time
+            if not self.cycle_s and step > 0:
+                self.cycle_samples.append(step)
+                if len(self.cycle_samples) >= 5:
+                    self.cycle_s = driver.cycle_s = _nominal_cycle(self.cycle_samples)
+            if self.cycle_s and step > 1.5 * self.cycle_s:
+                dropped = round(step / self.cycle_s) - 1
+                flags |= 1
+        self.previous_time = controller_time
+        # Late: slower than the fastest path seen between controller and us.
+        offset = arrival_ns / 1e9 - controller_time
+        self.fastest_offset = min(self.fastest_offset, offset)
+        late = driver.config.late_threshold_s
+        threshold = late if late is not None else 0.5 * self.cycle_s
+        if self.cycle_s and offset - self.fastest_offset > threshold:
+            flags |= 2
+            driver.counters["late"] += 1
+        seq = driver.packets.write(packet, arrival_ns, controller_time, flags)
+        driver.counters["packets"] += 1
+        driver.counters["dropped"] += dropped
+        driver.layout_size = len(packet)
+        if driver.log is not None:
+            driver.log.add_packet(seq, arrival_ns, controller_time, dropped, flags)
+        with driver.trigger:
+            driver.trigger_packet_seq = seq
+            driver.trigger_packet_ns = arrival_ns
+            driver.trigger.notify()
+        self.got_any = True
+        driver.link_state = LinkState.CONNECTED
+
+
+@dataclass
+class _RTDESetup:
+    """A negotiated RTDE connection: its recipe and how to turn packages into packets."""
+
+    reader: rtde.MessageReader
+    recipe_id: bytes
+    frequency_hz: float
+    builder: rtde.PacketBuilder
+
+    @classmethod
+    def negotiate(cls, sock: socket.socket, config: DriverConfig) -> _RTDESetup:
+        """Version 2, the controller's version, an output recipe, start. Raises
+        DriverError naming what the controller refused."""
+        reader = rtde.MessageReader()
+
+        def ask(request: bytes, kind: int) -> bytes:
+            sock.sendall(request)
+            deadline = time.monotonic() + config.connect_timeout_s
+            while time.monotonic() < deadline:
+                data = sock.recv(65536)
+                if not data:
+                    raise DriverError("the controller closed the RTDE connection")
+                for got, payload in reader.feed(data):
+                    if got == kind:
+                        return payload
+            raise DriverError(f"no answer to RTDE request {chr(kind)!r}")
+
+        where = f"RTDE at {config.host}:{config.rtde_port}"
+        if ask(rtde.encode_protocol_request(2), rtde.Command.REQUEST_PROTOCOL_VERSION) != b"\x01":
+            raise DriverError(f"{where} refused protocol version 2")
+        major, minor, _, _ = struct.unpack(
+            ">IIII", ask(rtde.message(rtde.Command.GET_URCONTROL_VERSION),
+                         rtde.Command.GET_URCONTROL_VERSION),
+        )  # fmt: skip
+        try:
+            layout = protocol.layout_for_version(f"{major}.{minor}")
+        except ValueError as error:
+            raise DriverError(f"{where}: controller {major}.{minor}: {error}") from error
+        frequency = config.rtde_frequency_hz or rtde.max_frequency_hz(major)
+        names = list(rtde.DRIVER_RECIPE)
+        for _attempt in range(2):  # once more without what this software lacks
+            reply = ask(rtde.encode_setup_outputs(frequency, names),
+                        rtde.Command.CONTROL_PACKAGE_SETUP_OUTPUTS)  # fmt: skip
+            recipe_id, types = rtde.decode_setup_reply(reply)
+            missing = [n for n, t in zip(names, types, strict=False) if t == rtde.NOT_FOUND]
+            if recipe_id and not missing:
+                break
+            lacking = [n for n in missing if n in _RTDE_REQUIRED]
+            if lacking or not missing:
+                raise DriverError(
+                    f"{where} refused the output recipe at {frequency:g} Hz"
+                    + (f": it lacks {lacking}" if lacking else "")
+                )
+            names = [n for n in names if n not in missing]
+        else:
+            raise DriverError(f"{where} refused the output recipe at {frequency:g} Hz")
+        if ask(rtde.message(rtde.Command.CONTROL_PACKAGE_START),
+               rtde.Command.CONTROL_PACKAGE_START) != b"\x01":  # fmt: skip
+            raise DriverError(f"{where} refused to start synchronizing")
+        recipe = rtde.Recipe(recipe_id, tuple(names), tuple(types))
+        return cls(reader, bytes((recipe_id,)), frequency, rtde.PacketBuilder(recipe, layout))
 
 
 def _nominal_cycle(samples: list[float]) -> float:

@@ -61,7 +61,10 @@ class ControllerConfig:
     """``"ur5"`` (CB3) or ``"ur5e"`` (e-Series)."""
     software_version: str | None = None
     """Controller software; picks the packet layout and the cycle (3.x: 8 ms, 5.x:
-    2 ms). None: 3.3 for the UR5 (the study's robot), 5.9 for the UR5e."""
+    2 ms). None: 3.3 for the UR5 (the study's robot), 5.9 for the UR5e. The UR5 also
+    takes 5.x: no such robot is sold (the e-Series UR5 is the UR5e), but it changes
+    the controller's timing (2 ms cycle, 500 Hz RTDE, 5.x packets) while the arm, and
+    so the task, stay the same. The UR5e takes only 5.x."""
     compile_time_s: float = 0.004
     """Time from a program's arrival until it can start. UR publishes no figure; a
     streamed command reaches execution one cycle later at best, "two cycles ideally"
@@ -121,10 +124,10 @@ class ControllerConfig:
         arm_model.get_arm_spec(self.arm)  # raises naming the allowed arms
         version = self.resolved_software_version
         major, _ = protocol.parse_software_version(version)
-        if (self.arm == "ur5") != (major == 3):
+        if self.arm == "ur5e" and major != 5:
             raise ValueError(
                 f"software_version {version!r} does not run on arm {self.arm!r}: "
-                "the UR5 (CB3) runs 3.x, the UR5e (e-Series) runs 5.x"
+                "the UR5e (e-Series) runs 5.x"
             )
         protocol.layout_for_version(version)
         require_positive(

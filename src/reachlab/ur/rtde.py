@@ -20,6 +20,8 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 
+from reachlab.ur import protocol
+
 PORT = 30004
 PROTOCOL_VERSION = 2
 HEADER = struct.Struct(">HB")
@@ -282,6 +284,52 @@ class Recipe:
         return tuple(values)
 
 
+class PacketBuilder:
+    """Real-time packets from the data packages of an output recipe (the driver's RTDE
+    transport publishes the same packets as its real-time one, so that nothing
+    downstream knows which interface it is reading).
+
+    Each variable with a real-time field (:data:`REALTIME_FIELDS`) fills that field:
+    doubles are copied as bytes (both sides are big-endian doubles), integers are
+    converted. Fields no variable fills stay 0. About 10 µs per package.
+    """
+
+    def __init__(self, recipe: Recipe, layout: protocol.Layout) -> None:
+        self.layout = layout
+        self._template = bytearray(layout.new_record().tobytes())
+        offsets = {f.name: f for f in layout.fields}
+        self._copies: list[tuple[int, int, int]] = []
+        self._converts: list[tuple[int, struct.Struct, int, struct.Struct]] = []
+        source = 1  # past the recipe id
+        for name, kind in zip(recipe.names, recipe.types, strict=True):
+            width = TYPE_WIDTHS[kind]
+            fmt = TYPE_FORMATS[kind]
+            size = struct.calcsize(">" + fmt)
+            target = offsets.get(REALTIME_FIELDS.get(name, ""))
+            if target is not None and target.count == width:
+                if fmt[-1] == "d":
+                    self._copies.append((source, target.offset, size))
+                else:
+                    as_doubles = struct.Struct(f">{width}d")
+                    self._converts.append(
+                        (source, struct.Struct(">" + fmt), target.offset, as_doubles)
+                    )
+            source += size
+        self.filled = tuple(
+            REALTIME_FIELDS[n] for n in recipe.names if REALTIME_FIELDS.get(n) in offsets
+        )
+        """The packet fields the recipe fills."""
+
+    def build(self, payload: bytes) -> bytes:
+        """The real-time packet of one data package's payload (recipe id first)."""
+        packet = self._template
+        for source, target, size in self._copies:
+            packet[target : target + size] = payload[source : source + size]
+        for source, read, target, write in self._converts:
+            write.pack_into(packet, target, *read.unpack_from(payload, source))
+        return bytes(packet)
+
+
 # --- messages ---------------------------------------------------------------------------
 
 
@@ -398,6 +446,7 @@ __all__ = [
     "Command",
     "MessageLevel",
     "MessageReader",
+    "PacketBuilder",
     "RTDEProtocolError",
     "Recipe",
     "decode_setup_outputs",
