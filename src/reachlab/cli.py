@@ -35,7 +35,9 @@ def main(
 def sim(
     host: str = typer.Option("127.0.0.1", help="Address to listen on (all servers)."),
     arm: str = typer.Option(
-        "ur5", help="Simulated arm: ur5 (CB3, 8 ms cycle) or ur5e (e-Series, 2 ms)."
+        "ur5",
+        help="Simulated arm: ur5 (CB3, 8 ms cycle; with 5.x software, e-Series "
+        "timing) or ur5e (e-Series, 2 ms).",
     ),
     software_version: str = typer.Option(
         None,
@@ -51,6 +53,7 @@ def sim(
     ),
     readonly_port: int = typer.Option(30013, help="Read-only copy of the real-time interface."),
     dashboard_port: int = typer.Option(29999, help="Dashboard server."),
+    rtde_port: int = typer.Option(30004, help="RTDE interface (recipes, up to 125/500 Hz)."),
     compile_time: float = typer.Option(
         0.004,
         help="Seconds from a program's arrival until it may start (see docs/simulated-ur5.md).",
@@ -79,6 +82,7 @@ def sim(
             realtime_port=realtime_port,
             realtime_readonly_port=readonly_port,
             dashboard_port=dashboard_port,
+            rtde_port=rtde_port,
         )
         robot = SimulatedRobot(controller_config, server_config)
         robot.start()

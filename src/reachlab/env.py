@@ -24,6 +24,8 @@ from reachlab.task.reacher import ReacherConfig, ReacherTask
 ROBOTS = ("sim", "host")
 RUNTIMES = ("concurrent", "sequential")
 CLOCKS = ("sim", "real")
+TRANSPORTS = ("realtime", "rtde")
+"""How the driver reads state in real time: the real-time interface or RTDE."""
 
 
 class UR5ReacherEnv(gym.Env):
@@ -81,7 +83,10 @@ class UR5ReacherEnv(gym.Env):
     ``sim_time`` (a :class:`~reachlab.runtime.simtime.SimTimeConfig` with the modelled
     latencies), ``reset_motion`` (``"movej"``, or ``"place"`` in simulated time),
     ``host``, ``realtime_port``,
-    ``dashboard_port``, ``cycle_s`` (0.04), ``control``, ``reward``, ``runtime``
+    ``dashboard_port``, ``transport`` (real time: ``"realtime"``, the real-time
+    interface, or ``"rtde"``: state over RTDE at the controller's rate, commands as
+    URScript on the secondary interface), ``rtde_port``, ``script_port``,
+    ``cycle_s`` (0.04), ``control``, ``reward``, ``runtime``
     (``"concurrent"``: environment thread; ``"sequential"``: one command per step),
     ``action_delay`` and ``actuation_delay`` (delay specs such as
     ``"exponential:0.08"``), ``seed`` (trial seed), ``episode_s``, ``timing_log_dir``,
@@ -114,6 +119,9 @@ class UR5ReacherEnv(gym.Env):
         host: str = "127.0.0.1",
         realtime_port: int = 30003,
         dashboard_port: int = 29999,
+        transport: str = "realtime",
+        rtde_port: int = 30004,
+        script_port: int = 30002,
         cycle_s: float = 0.04,
         control: str = "velocity",
         reward: str = "linear",
@@ -136,6 +144,18 @@ class UR5ReacherEnv(gym.Env):
                 f"a robot at a host runs in real time, got robot={robot!r}"
             )
         link = str(LinkSpec.parse(link))
+        if transport not in TRANSPORTS:
+            raise ValueError(f"transport must be one of {TRANSPORTS}, got {transport!r}")
+        if transport == "rtde" and clock == "sim":
+            raise ValueError(
+                "transport='rtde' is a real-time option (clock='real'): simulated time "
+                "models the real-time interface's packets"
+            )
+        if transport == "rtde" and link != "wired":
+            raise ValueError(
+                f"link {link!r} is applied to the real-time interface; with transport='rtde' "
+                "use link='wired'"
+            )
         if clock == "real" and sim_time is not None:
             raise ValueError("sim_time configures simulated time; it needs clock='sim'")
         if runtime not in RUNTIMES:
@@ -202,6 +222,7 @@ class UR5ReacherEnv(gym.Env):
                 )
                 ports = self._simulator.start()
                 host, realtime_port, dashboard_port = ports.host, ports.realtime, ports.dashboard
+                rtde_port, script_port = ports.rtde, ports.secondary
             if LinkSpec.parse(link).kind != "wired" or LinkSpec.parse(link).latency_s:
                 # In real time the link model is a TCP proxy between the driver and
                 # the controller's real-time port (the dashboard goes direct).
@@ -214,6 +235,9 @@ class UR5ReacherEnv(gym.Env):
                 host=host,
                 realtime_port=realtime_port,
                 dashboard_port=dashboard_port,
+                transport=transport,
+                rtde_port=rtde_port,
+                script_port=script_port,
                 actuation="once" if runtime == "sequential" else "packet",
                 actuation_delay=actuation_delay,
                 seed=seed,
