@@ -267,14 +267,20 @@ def started_recipe(client: RTDEClient, names: Sequence[str], frequency_hz: float
     return recipe
 
 
-def assert_cycle_steps(timestamps: Sequence[float], cycle_s: float, min_exact: int) -> None:
+def assert_cycle_steps(
+    timestamps: Sequence[float], cycle_s: float, min_exact: int, context: object = ""
+) -> None:
     """Timestamps step by whole control cycles, at least ``min_exact`` by exactly one."""
     steps = np.diff(np.asarray(timestamps))
-    assert np.all(steps > 0), f"timestamps not strictly increasing: {steps[steps <= 0]}"
+    assert np.all(steps > 0), f"timestamps not strictly increasing: {steps[steps <= 0]} {context}"
     cycles = steps / cycle_s
-    np.testing.assert_allclose(steps, np.round(cycles) * cycle_s, atol=1e-9)
+    np.testing.assert_allclose(
+        steps, np.round(cycles) * cycle_s, atol=1e-9, err_msg=f"steps not whole cycles {context}"
+    )
     exact = int(np.sum(np.abs(steps - cycle_s) <= 1e-9))
-    assert exact >= min_exact, f"only {exact} of {len(steps)} steps are one {cycle_s} s cycle"
+    assert exact >= min_exact, (
+        f"only {exact} of {len(steps)} steps are one {cycle_s} s cycle {context}"
+    )
 
 
 def wait_until_closed(sock: socket.socket, within_s: float) -> bool:
@@ -334,7 +340,8 @@ def test_thousand_packages_at_125_hz_while_idle(robot: SimulatedRobot) -> None:
         recipe = started_recipe(client, FULL_RECIPE, 125.0)
         packages, arrivals = client.collect(recipe, 1000, within_s=18.0)
     timestamps = [p["timestamp"] for p in packages]
-    assert_cycle_steps(timestamps, CB3_CYCLE_S, min_exact=990)
+    # On failure, say whether the server's cycle thread ran late (a loaded machine).
+    assert_cycle_steps(timestamps, CB3_CYCLE_S, min_exact=990, context=robot.stats)
     for package in packages:
         assert package["robot_mode"] == ROBOT_MODE_RUNNING
         assert package["safety_mode"] == SAFETY_MODE_NORMAL
@@ -344,7 +351,7 @@ def test_thousand_packages_at_125_hz_while_idle(robot: SimulatedRobot) -> None:
     np.testing.assert_allclose([p["target_q"] for p in packages], [START_POSE] * 1000, atol=1e-6)
     np.testing.assert_allclose([p["actual_qd"] for p in packages], 0.0, atol=1e-6)
     wall_s = arrivals[-1] - arrivals[0]  # 999 intervals of 8 ms = 7.99 s
-    assert 6.0 < wall_s < 12.0, f"1000 packages took {wall_s:.2f} s of wall time"
+    assert 6.0 < wall_s < 12.0, f"1000 packages took {wall_s:.2f} s of wall time; {robot.stats}"
 
 
 # --- 4. motion commanded on the real-time port -------------------------------------
@@ -490,10 +497,11 @@ def test_e_series_streams_500_hz_in_2_ms_steps() -> None:
             assert client.controller_version() == (5, 9, 0, 0)
             recipe = started_recipe(client, ("timestamp", "actual_q", "robot_mode"), 500.0)
             packages, arrivals = client.collect(recipe, 500, within_s=10.0)
-    assert_cycle_steps([p["timestamp"] for p in packages], E_SERIES_CYCLE_S, min_exact=490)
+    timestamps = [p["timestamp"] for p in packages]
+    assert_cycle_steps(timestamps, E_SERIES_CYCLE_S, min_exact=490, context=robot.stats)
     assert all(p["robot_mode"] == ROBOT_MODE_RUNNING for p in packages)
     wall_s = arrivals[-1] - arrivals[0]  # 499 intervals of 2 ms = 1.0 s
-    assert 0.5 < wall_s < 3.0, f"500 packages took {wall_s:.2f} s of wall time"
+    assert 0.5 < wall_s < 3.0, f"500 packages took {wall_s:.2f} s of wall time; {robot.stats}"
 
 
 # --- 9. malformed input ---------------------------------------------------------------
