@@ -202,7 +202,8 @@ def test_inputs_are_claimed_by_one_client_and_read_back_as_outputs() -> None:
     assert rtde.decode_setup_reply(reply)[0] == 0  # started: setups refused
     b.ask(rtde.message(Command.CONTROL_PACKAGE_PAUSE))
     ((_, reply),) = b.ask(rtde.message(Command.CONTROL_PACKAGE_SETUP_INPUTS, names))
-    assert rtde.decode_setup_reply(reply) == (2, ["INT32", "DOUBLE"])
+    # Input recipes are numbered apart from output recipes (b has one of those).
+    assert rtde.decode_setup_reply(reply) == (1, ["INT32", "DOUBLE"])
 
 
 def test_status_words_follow_the_robot() -> None:

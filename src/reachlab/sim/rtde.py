@@ -78,6 +78,12 @@ class RegisterBank:
                 self._owners.update(dict.fromkeys(names, owner))
             return taken
 
+    def release_names(self, owner: object, names: Sequence[str]) -> None:
+        with self._lock:
+            for name in names:
+                if self._owners.get(name) is owner:
+                    del self._owners[name]
+
     def release(self, owner: object) -> None:
         with self._lock:
             for name in [n for n, o in self._owners.items() if o is owner]:
@@ -202,7 +208,9 @@ class RTDESession:
         self.started = False
         self._outputs: tuple[_OutputStream, ...] = ()
         self._inputs: dict[int, rtde.Recipe] = {}
-        self._next_recipe_id = 1
+        # Output and input recipes are numbered apart, each from 1, as on UR's
+        # controller (ur_rtde's control interface relies on its input recipes' ids).
+        self._next_ids = {"output": 1, "input": 1}
         self._reader = rtde.MessageReader()
 
     # --- from the client (I/O thread) ------------------------------------------------
@@ -277,7 +285,7 @@ class RTDESession:
             )  # fmt: skip
         if rtde.NOT_FOUND in types:
             return self._refuse(kind, types, "unknown variables")
-        recipe_id = self._new_recipe_id()
+        recipe_id = self._new_recipe_id("output")
         if recipe_id == 0:
             return self._refuse(kind, types, "no recipe ids left")
         stream = _OutputStream(
@@ -302,8 +310,9 @@ class RTDESession:
         if taken:
             types = [rtde.IN_USE if n in taken else t for n, t in zip(names, types, strict=True)]
             return self._refuse(kind, types, f"inputs held by another client: {sorted(taken)}")
-        recipe_id = self._new_recipe_id()
+        recipe_id = self._new_recipe_id("input")
         if recipe_id == 0:
+            self.registers.release_names(self, names)
             return self._refuse(kind, types, "no recipe ids left")
         self._inputs[recipe_id] = rtde.Recipe(recipe_id, tuple(names), tuple(types))
         return rtde.encode_setup_reply(kind, recipe_id, types)
@@ -320,11 +329,13 @@ class RTDESession:
                 raise RTDEProtocolError(f"{name} = {value}: not a finite number")
         self.registers.set(recipe.names, values)
 
-    def _new_recipe_id(self) -> int:
-        if self._next_recipe_id > 255:
+    def _new_recipe_id(self, direction: str) -> int:
+        """The next id of an output or input recipe (1-255), or 0 when none is left."""
+        recipe_id = self._next_ids[direction]
+        if recipe_id > 255:
             return 0
-        self._next_recipe_id += 1
-        return self._next_recipe_id - 1
+        self._next_ids[direction] = recipe_id + 1
+        return recipe_id
 
     # --- each cycle (cycle thread) ---------------------------------------------------
 
