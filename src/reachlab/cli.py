@@ -224,6 +224,12 @@ def train(
     link: str = typer.Option("wired", help="Link model (simulated time): wired, wifi, trace:FILE."),
     clock: str = typer.Option(None, help="sim or real (default: sim for the simulated UR5)."),
     host: str = typer.Option(None, help="A real UR5's address (runs in real time)."),
+    transport: str = typer.Option(
+        "realtime", help="Real time: state over the real-time interface or rtde."
+    ),
+    software_version: str = typer.Option(
+        None, "--software-version", help="Simulated UR5's software (5.9: e-Series timing)."
+    ),
     learner: str = typer.Option("trpo", help="trpo, ppo or sac."),
     std: str = typer.Option("network", help="Policy std: network (state-dependent) or parameter."),
     seed: int = typer.Option(0, min=0, help="Trial seed: networks, targets, exploration."),
@@ -256,6 +262,7 @@ def train(
             "dims": dims, "cycle_s": cycle, "control": control, "reward": reward,
             "runtime": runtime, "action_delay": action_delay,
             "actuation_delay": actuation_delay, "link": link, "clock": clock,
+            "transport": transport, "software_version": software_version,
             "learner": learner, "std": std, "seed": seed, "episode_s": episode,
             "batch_episodes": batch_episodes, "checkpoint_episodes": checkpoint_episodes,
         }  # fmt: skip

@@ -82,6 +82,10 @@ class TrainConfig:
     action_delay: str = "none"
     actuation_delay: str = "none"
     link: str = "wired"
+    transport: str = "realtime"
+    """Real time: the driver reads state over the real-time interface or ``rtde``."""
+    software_version: str | None = None
+    """The simulated UR5's controller software (None: 3.3; 5.x: e-Series timing)."""
     episode_s: float = 4.0
     learner: str = "trpo"
     std: str = "network"
@@ -123,6 +127,10 @@ class TrainConfig:
         }  # fmt: skip
         if self.link != "wired":
             options["link"] = self.link
+        if self.transport != "realtime":
+            options["transport"] = self.transport
+        if self.software_version is not None:
+            options["software_version"] = self.software_version
         if self.robot == "host":
             options["host"] = self.host
         return options
