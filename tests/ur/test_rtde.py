@@ -91,7 +91,7 @@ class Session:
         self.controller = Controller(ControllerConfig(arm=arm, software_version=version))
         self.session = RTDESession(
             "test", self.controller.full_software_version(), self.controller.cycle_s,
-            self.controller.layout.dtype.names, registers or RegisterBank(),
+            self.controller.layout, registers or RegisterBank(),
         )  # fmt: skip
 
     def ask(self, request: bytes) -> list[tuple[int, bytes]]:
@@ -104,7 +104,7 @@ class Session:
     def cycle(self) -> list[tuple[int, bytes]]:
         c = self.controller
         c.step()
-        sample = CycleSample(c.layout.unpack(c.packet()), False, int(c.robot_mode),
+        sample = CycleSample(c.packet(), False, int(c.robot_mode),
                              int(c.safety_mode))  # fmt: skip
         return rtde.MessageReader().feed(self.session.packages_due(sample))
 

@@ -31,9 +31,7 @@ import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-import numpy as np
-
-from reachlab.ur import rtde
+from reachlab.ur import protocol, rtde
 from reachlab.ur.codes import RobotMode, SafetyMode
 from reachlab.ur.rtde import Command, RTDEProtocolError
 
@@ -44,8 +42,8 @@ log = logging.getLogger(__name__)
 class CycleSample:
     """What one cycle's data packages draw on: the real-time packet and a few flags."""
 
-    packet: np.void
-    """The cycle's real-time packet record (native byte order)."""
+    packet: bytes
+    """The cycle's real-time packet, as sent on the real-time interface."""
     program_running: bool
     robot_mode: int
     safety_mode: int
@@ -99,9 +97,10 @@ def _zero(kind: str) -> object:
     return scalar if width == 1 else (scalar,) * width
 
 
-# --- how each output variable gets its value -------------------------------------------
+# --- how each output variable gets its bytes ------------------------------------------
 
-Getter = Callable[[CycleSample], object]
+Encoder = Callable[["CycleSample"], bytes]
+"""A variable's big-endian bytes in this cycle's data package."""
 
 
 def _status_bits(sample: CycleSample) -> int:
@@ -134,19 +133,7 @@ def _runtime_state(sample: CycleSample) -> int:
     return rtde.RUNTIME_STATE_PLAYING if sample.program_running else rtde.RUNTIME_STATE_STOPPED
 
 
-def _packet_getter(field_name: str, kind: str) -> Getter:
-    width = rtde.TYPE_WIDTHS[kind]
-    integer = kind not in _FLOATING
-    if width == 1:
-        if integer:
-            return lambda sample: int(sample.packet[field_name])
-        return lambda sample: float(sample.packet[field_name])
-    if integer:
-        return lambda sample: tuple(int(v) for v in sample.packet[field_name].tolist())
-    return lambda sample: tuple(sample.packet[field_name].tolist())
-
-
-_COMPUTED: dict[str, Getter] = {
+_COMPUTED: dict[str, Callable[[CycleSample], object]] = {
     "runtime_state": _runtime_state,
     "robot_status_bits": _status_bits,
     "safety_status_bits": _safety_bits,
@@ -154,25 +141,43 @@ _COMPUTED: dict[str, Getter] = {
 }
 
 
-def output_getter(
-    name: str, packet_fields: Sequence[str], registers: RegisterBank
-) -> Getter | None:
+def _packet_encoder(start: int, kind: str) -> Encoder:
+    """A packet field as the variable's bytes: doubles are copied as they are (both
+    sides are big-endian doubles), integers converted."""
+    fmt = rtde.TYPE_FORMATS[kind]
+    width = rtde.TYPE_WIDTHS[kind]
+    end = start + 8 * width
+    if kind in _FLOATING:
+        return lambda sample: sample.packet[start:end]
+    read = struct.Struct(f">{width}d")
+    write = struct.Struct(">" + fmt)
+    return lambda sample: write.pack(*(int(v) for v in read.unpack_from(sample.packet, start)))
+
+
+def _value_encoder(value_of: Callable[[CycleSample], object], kind: str) -> Encoder:
+    write = struct.Struct(">" + rtde.TYPE_FORMATS[kind])
+    if rtde.TYPE_WIDTHS[kind] == 1:
+        return lambda sample: write.pack(value_of(sample))
+    return lambda sample: write.pack(*value_of(sample))  # type: ignore[misc]
+
+
+def output_encoder(name: str, layout: protocol.Layout, registers: RegisterBank) -> Encoder | None:
     """How to fill output variable ``name`` each cycle, or None if this controller does
     not have it (an unknown name, or a packet quantity newer than its software)."""
     kind = rtde.OUTPUTS.get(name)
     if kind is None:
         return None
     if name in _COMPUTED:
-        return _COMPUTED[name]
+        return _value_encoder(_COMPUTED[name], kind)
     packet_field = rtde.REALTIME_FIELDS.get(name)
     if packet_field is not None:
-        if packet_field in packet_fields:
-            return _packet_getter(packet_field, kind)
-        return None
+        field = next((f for f in layout.fields if f.name == packet_field), None)
+        return None if field is None else _packet_encoder(field.offset, kind)
     if name.startswith("input_"):
-        return lambda sample: registers.value(name)
-    value = _zero(kind)  # I/O, tool, output registers: nothing drives them here
-    return lambda sample: value
+        return _value_encoder(lambda sample: registers.value(name), kind)
+    # I/O, tool, output registers: nothing drives them here.
+    zero = struct.pack(">" + rtde.TYPE_FORMATS[kind], *([0] * rtde.TYPE_WIDTHS[kind]))
+    return lambda sample: zero
 
 
 # --- one client -------------------------------------------------------------------------
@@ -181,7 +186,9 @@ def output_getter(
 @dataclass
 class _OutputStream:
     recipe: rtde.Recipe
-    getters: tuple[Getter, ...]
+    header: bytes
+    """The data package's message header and recipe id (its size is fixed)."""
+    encoders: tuple[Encoder, ...]
     cycles_per_package: float
     phase: float = 0.0
     """Cycles accumulated towards the next package (due at ``cycles_per_package``)."""
@@ -195,14 +202,14 @@ class RTDESession:
         peer: str,
         version: tuple[int, int, int, int],
         cycle_s: float,
-        packet_fields: Sequence[str],
+        layout: protocol.Layout,
         registers: RegisterBank,
     ) -> None:
         self.peer = peer
         self.version = version
         self.cycle_s = cycle_s
         self.max_frequency_hz = rtde.max_frequency_hz(version[0])
-        self.packet_fields = tuple(packet_fields)
+        self.layout = layout
         self.registers = registers
         self.protocol_version = 1
         self.started = False
@@ -268,9 +275,9 @@ class RTDESession:
     def _setup_outputs(self, payload: bytes) -> bytes:
         kind = Command.CONTROL_PACKAGE_SETUP_OUTPUTS
         frequency, names = rtde.decode_setup_outputs(payload, self.protocol_version)
-        getters = [output_getter(n, self.packet_fields, self.registers) for n in names]
+        encoders = [output_encoder(n, self.layout, self.registers) for n in names]
         types = [
-            rtde.OUTPUTS[n] if g else rtde.NOT_FOUND for n, g in zip(names, getters, strict=True)
+            rtde.OUTPUTS[n] if e else rtde.NOT_FOUND for n, e in zip(names, encoders, strict=True)
         ]
         if frequency is None:
             frequency = self.max_frequency_hz
@@ -288,9 +295,12 @@ class RTDESession:
         recipe_id = self._new_recipe_id("output")
         if recipe_id == 0:
             return self._refuse(kind, types, "no recipe ids left")
+        recipe = rtde.Recipe(recipe_id, tuple(names), tuple(types))
         stream = _OutputStream(
-            rtde.Recipe(recipe_id, tuple(names), tuple(types)),
-            tuple(g for g in getters if g is not None),
+            recipe,
+            rtde.HEADER.pack(rtde.HEADER.size + 1 + recipe.size, Command.DATA_PACKAGE)
+            + bytes((recipe_id,)),
+            tuple(e for e in encoders if e is not None),
             cycles_per_package=1.0 / (frequency * self.cycle_s),
         )
         # Version 1 has one output recipe; version 2 any number (each at its frequency).
@@ -348,8 +358,9 @@ class RTDESession:
             stream.phase += 1.0
             if stream.phase >= stream.cycles_per_package - 1e-9:
                 stream.phase -= stream.cycles_per_package
-                out.append(stream.recipe.pack([get(sample) for get in stream.getters]))
+                out.append(stream.header)
+                out.extend([encode(sample) for encode in stream.encoders])
         return b"".join(out)
 
 
-__all__ = ["CycleSample", "RTDESession", "RegisterBank", "output_getter"]
+__all__ = ["CycleSample", "RTDESession", "RegisterBank", "output_encoder"]

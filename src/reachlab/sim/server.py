@@ -403,7 +403,7 @@ class SimulatedRobot:
         """What this cycle's RTDE data packages draw on (under the controller lock)."""
         controller = self.controller
         return CycleSample(
-            controller.layout.unpack(packet), controller.program_state().state == "PLAYING",
+            packet, controller.program_state().state == "PLAYING",
             int(controller.robot_mode), int(controller.safety_mode),
         )  # fmt: skip
 
@@ -469,7 +469,7 @@ class SimulatedRobot:
         elif service is Service.RTDE:
             client.rtde = RTDESession(
                 client.peer, self.controller.full_software_version(), self.controller.cycle_s,
-                self.controller.layout.dtype.names, self.registers,
+                self.controller.layout, self.registers,
             )  # fmt: skip
         self._selector.register(sock, selectors.EVENT_READ, client)
         with self._clients_lock:
