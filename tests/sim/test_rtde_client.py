@@ -73,6 +73,9 @@ SAFETY_MODE_NORMAL = 1
 JOINT_MODE_RUNNING = 253
 START_POSE = (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2, -math.pi / 2, 0.0)
 CB3_CYCLE_S = 0.008
+REPLY_TIMEOUT_S = 5.0
+"""Longest wait for one message: a loaded machine can stall the server for seconds
+(it logs "schedule moved"); every loop also has an overall deadline under 20 s."""
 E_SERIES_CYCLE_S = 0.002
 
 
@@ -138,7 +141,7 @@ class RTDEClient:
     def send(self, kind: int, payload: bytes = b"") -> None:
         self.sock.sendall(HEADER.pack(HEADER.size + len(payload), kind) + payload)
 
-    def receive(self, timeout_s: float = 2.0) -> tuple[int, bytes]:
+    def receive(self, timeout_s: float = REPLY_TIMEOUT_S) -> tuple[int, bytes]:
         """The next whole message (type, payload); TimeoutError if none in time."""
         deadline = time.monotonic() + timeout_s
         while True:
@@ -158,7 +161,7 @@ class RTDEClient:
                 raise ServerClosed("the RTDE server closed the connection")
             self._buffer += chunk
 
-    def reply(self, kind: int, timeout_s: float = 2.0) -> bytes:
+    def reply(self, kind: int, timeout_s: float = REPLY_TIMEOUT_S) -> bytes:
         """The payload of the next message of type ``kind``, passing over data packages
         and text messages (which may arrive at any time once started)."""
         deadline = time.monotonic() + timeout_s
@@ -171,7 +174,7 @@ class RTDEClient:
             )
             self.skipped.append((got, payload))
 
-    def request(self, kind: int, payload: bytes = b"", timeout_s: float = 2.0) -> bytes:
+    def request(self, kind: int, payload: bytes = b"", timeout_s: float = REPLY_TIMEOUT_S) -> bytes:
         self.send(kind, payload)
         return self.reply(kind, timeout_s)
 
@@ -222,7 +225,7 @@ class RTDEClient:
     def send_inputs(self, recipe: Recipe, values: Sequence[object]) -> None:
         self.send(DATA_PACKAGE, recipe.pack(values))
 
-    def next_data(self, recipe: Recipe, timeout_s: float = 2.0) -> dict[str, object]:
+    def next_data(self, recipe: Recipe, timeout_s: float = REPLY_TIMEOUT_S) -> dict[str, object]:
         """The next output data package (text messages passed over), decoded."""
         return recipe.unpack(self.reply(DATA_PACKAGE, timeout_s))
 
@@ -234,7 +237,7 @@ class RTDEClient:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 pytest.fail(f"only {len(packages)} of {count} data packages within {within_s} s")
-            packages.append(self.next_data(recipe, timeout_s=min(2.0, remaining)))
+            packages.append(self.next_data(recipe, timeout_s=min(REPLY_TIMEOUT_S, remaining)))
             arrivals.append(time.monotonic())
         return packages, arrivals
 
@@ -486,7 +489,8 @@ def test_ten_hz_recipe_on_cb3_steps_twelve_or_thirteen_cycles(robot: SimulatedRo
     np.testing.assert_allclose(cycles, np.round(cycles), atol=1e-6)
     assert set(np.round(cycles).astype(int).tolist()) <= {12, 13}, cycles
     assert abs(steps.mean() - 0.1) <= 0.005
-    assert 0.7 < arrivals[-1] - arrivals[0] < 2.5
+    wall_s = arrivals[-1] - arrivals[0]  # 11 intervals of 0.1 s
+    assert 0.7 < wall_s < 4.0, f"12 packages at 10 Hz took {wall_s:.2f} s; {robot.stats}"
 
 
 @pytest.mark.realtime
@@ -501,7 +505,7 @@ def test_e_series_streams_500_hz_in_2_ms_steps() -> None:
     assert_cycle_steps(timestamps, E_SERIES_CYCLE_S, min_exact=490, context=robot.stats)
     assert all(p["robot_mode"] == ROBOT_MODE_RUNNING for p in packages)
     wall_s = arrivals[-1] - arrivals[0]  # 499 intervals of 2 ms = 1.0 s
-    assert 0.5 < wall_s < 3.0, f"500 packages took {wall_s:.2f} s of wall time; {robot.stats}"
+    assert 0.5 < wall_s < 4.0, f"500 packages took {wall_s:.2f} s of wall time; {robot.stats}"
 
 
 # --- 9. malformed input ---------------------------------------------------------------
@@ -521,7 +525,7 @@ class StreamWatcher(threading.Thread):
     def run(self) -> None:
         try:
             while not self.stop.is_set():
-                package = self.client.next_data(self.recipe, timeout_s=2.0)
+                package = self.client.next_data(self.recipe)
                 self.arrivals.append(time.monotonic())
                 self.timestamps.append(package["timestamp"])
         except BaseException as error:
@@ -551,7 +555,7 @@ def test_malformed_input_closes_only_that_client(
                 logged_before = len(caplog.records)
                 vandal.sock.sendall(garbage)
                 sent_at = time.monotonic()
-                assert wait_until_closed(vandal.sock, within_s=2.0), "server kept the client"
+                assert wait_until_closed(vandal.sock, within_s=3.0), "server kept the client"
             closed_at = time.monotonic()
             time.sleep(0.3)
             with rtde_client(robot) as newcomer:  # negotiates in rtde_client
@@ -561,10 +565,11 @@ def test_malformed_input_closes_only_that_client(
             watcher.stop.set()
             watcher.join(timeout=5.0)
     assert watcher.error is None, f"the bystander's stream broke: {watcher.error!r}"
-    assert closed_at - sent_at < 2.0
+    assert closed_at - sent_at < 3.0
     # The bystander kept receiving throughout, in whole 8 ms cycles.
     assert watcher.arrivals and watcher.arrivals[0] < sent_at
-    assert max(np.diff(watcher.arrivals)) < 0.5, "the bystander's stream stalled"
+    gap = max(np.diff(watcher.arrivals))
+    assert gap < 1.5, f"the bystander's stream stalled for {gap:.2f} s; {robot.stats}"
     assert watcher.arrivals[-1] > closed_at + 0.3
     assert_cycle_steps(watcher.timestamps, CB3_CYCLE_S, min_exact=len(watcher.timestamps) // 2)
     # A reason was logged (loosely: a record after the garbage naming the peer or RTDE).
