@@ -378,14 +378,15 @@ def test_speedj_motion_appears_in_the_stream(robot: SimulatedRobot) -> None:
                 t_now = robot.controller.time_s
     actual = np.array([p["actual_q"] for p in packages])
     target = np.array([p["target_q"] for p in packages])
-    assert_cycle_steps([before["timestamp"]] + [p["timestamp"] for p in packages], 0.008, 95)
+    timestamps = [before["timestamp"]] + [p["timestamp"] for p in packages]
+    assert_cycle_steps(timestamps, CB3_CYCLE_S, min_exact=95, context=robot.stats)
     # Joint 2 moves (0.8 s at up to 0.2 rad/s after a 0.2 s ramp: ~0.14 rad).
     moved = actual[-1, 2] - before["actual_q"][2]
     assert 0.08 < moved < speed * (last["timestamp"] - before["timestamp"]) + 1e-6
     assert last["actual_qd"][2] == pytest.approx(speed, abs=0.01)
     # The other joints' targets never change; actual follows target closely.
-    np.testing.assert_allclose(target[:, [0, 1, 3, 4, 5]], [np.delete(START_POSE, 2)] * 100,
-                               atol=1e-9)  # fmt: skip
+    still = [0, 1, 3, 4, 5]
+    np.testing.assert_allclose(target[:, still], [np.delete(START_POSE, 2)] * 100, atol=1e-9)
     np.testing.assert_allclose(actual, target, atol=0.002)
     # The stream agrees with the controller, allowing for the cycles since the last package.
     assert t_now >= last["timestamp"] - 1e-9
