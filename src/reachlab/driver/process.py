@@ -615,6 +615,7 @@ class _Driver:
     ) -> bool:
         setup = self._rtde
         reader = setup.reader
+        self._take_rtde(setup, setup.early, time.monotonic_ns(), publisher)
         # The script socket is the secondary interface: it streams robot state at
         # 10 Hz, which is read and dropped so that its buffers never fill.
         watched = selectors.DefaultSelector()
@@ -638,15 +639,22 @@ class _Driver:
                     except rtde.RTDEProtocolError as error:
                         self.last_error = f"RTDE stream broken: {error}"
                         return publisher.got_any
-                    for kind, payload in messages:
-                        if kind == rtde.Command.DATA_PACKAGE and payload[:1] == setup.recipe_id:
-                            publisher.publish(setup.builder.build(payload), arrival_ns)
-                        elif kind == rtde.Command.TEXT_MESSAGE:
-                            text, _, _ = rtde.decode_text_message(payload, rtde.PROTOCOL_VERSION)
-                            self.last_error = f"RTDE: {text}"
+                    self._take_rtde(setup, messages, arrival_ns, publisher)
         finally:
             watched.close()
         return publisher.got_any
+
+    def _take_rtde(
+        self, setup: _RTDESetup, messages: list[tuple[int, bytes]], arrival_ns: int,
+        publisher: _PacketPublisher,
+    ) -> None:  # fmt: skip
+        for kind, payload in messages:
+            if kind == rtde.Command.DATA_PACKAGE and payload[:1] == setup.recipe_id:
+                publisher.publish(setup.builder.build(payload), arrival_ns)
+            elif kind == rtde.Command.TEXT_MESSAGE:
+                with contextlib.suppress(rtde.RTDEProtocolError):  # a garbled text: no news
+                    text, _, _ = rtde.decode_text_message(payload, rtde.PROTOCOL_VERSION)
+                    self.last_error = f"RTDE: {text}"
 
     # --- actuator thread ------------------------------------------------------------
 
@@ -795,6 +803,8 @@ class _RTDESetup:
     """A negotiated RTDE connection: its recipe and how to turn packages into packets."""
 
     reader: rtde.MessageReader
+    early: list[tuple[int, bytes]]
+    """Messages that came in the same read as the start's answer (the first data)."""
     recipe_id: bytes
     frequency_hz: float
     builder: rtde.PacketBuilder
@@ -804,6 +814,7 @@ class _RTDESetup:
         """Version 2, the controller's version, an output recipe, start. Raises
         DriverError naming what the controller refused."""
         reader = rtde.MessageReader()
+        early: list[tuple[int, bytes]] = []
 
         def ask(request: bytes, kind: int) -> bytes:
             sock.sendall(request)
@@ -812,8 +823,10 @@ class _RTDESetup:
                 data = sock.recv(65536)
                 if not data:
                     raise DriverError("the controller closed the RTDE connection")
-                for got, payload in reader.feed(data):
+                messages = reader.feed(data)
+                for index, (got, payload) in enumerate(messages):
                     if got == kind:
+                        early[:] = messages[index + 1 :]
                         return payload
             raise DriverError(f"no answer to RTDE request {chr(kind)!r}")
 
@@ -850,7 +863,8 @@ class _RTDESetup:
                rtde.Command.CONTROL_PACKAGE_START) != b"\x01":  # fmt: skip
             raise DriverError(f"{where} refused to start synchronizing")
         recipe = rtde.Recipe(recipe_id, tuple(names), tuple(types))
-        return cls(reader, bytes((recipe_id,)), frequency, rtde.PacketBuilder(recipe, layout))
+        builder = rtde.PacketBuilder(recipe, layout)
+        return cls(reader, early, bytes((recipe_id,)), frequency, builder)
 
 
 def _nominal_cycle(samples: list[float]) -> float:

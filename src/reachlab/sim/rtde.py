@@ -213,6 +213,8 @@ class RTDESession:
         self.registers = registers
         self.protocol_version = 1
         self.started = False
+        self.packages_sent = 0
+        """Data packages produced for this client (a slow client may lose some)."""
         self._outputs: tuple[_OutputStream, ...] = ()
         self._inputs: dict[int, rtde.Recipe] = {}
         # Output and input recipes are numbered apart, each from 1, as on UR's
@@ -360,6 +362,7 @@ class RTDESession:
                 stream.phase -= stream.cycles_per_package
                 out.append(stream.header)
                 out.extend([encode(sample) for encode in stream.encoders])
+                self.packages_sent += 1
         return b"".join(out)
 
 

@@ -395,9 +395,10 @@ class SimulatedRobot:
             elif client.service is Service.SECONDARY and state:
                 self._queue(client, state)
             elif client.rtde is not None and client.rtde.started and sample is not None:
+                before = client.rtde.packages_sent
                 packages = client.rtde.packages_due(sample)
                 if packages and self._queue(client, packages):
-                    self.stats.rtde_packages_sent += 1
+                    self.stats.rtde_packages_sent += client.rtde.packages_sent - before
 
     def _rtde_sample(self, packet: bytes) -> CycleSample:
         """What this cycle's RTDE data packages draw on (under the controller lock)."""
