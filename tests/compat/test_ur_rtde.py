@@ -36,7 +36,8 @@ def start_on_own_loopback(config: ControllerConfig) -> tuple[SimulatorProcess, S
             return simulator, simulator.start()
         except RuntimeError:  # 30004 taken on that address: try another
             continue
-    pytest.fail("no loopback address with a free port 30004")
+    # Only something listening on 30004 of every address (0.0.0.0) does this.
+    pytest.skip("port 30004 is taken on every loopback address tried (a server on 0.0.0.0?)")
 
 
 @pytest.fixture(params=["3.3", "5.9"], ids=["CB3-3.3", "e-Series-5.9"])
