@@ -10,7 +10,7 @@ connection alone.
 What the controller does, this does:
 
 - version negotiation (versions 1 and 2; without one, version 1), the controller
-  version, text messages both ways;
+  version, the client's text messages (logged; this controller has none to send);
 - output recipes with UR's names and types at a requested frequency up to the
   controller's (125 Hz CB3, 500 Hz e-Series), several per client in version 2,
   ``NOT_FOUND`` for a name it does not know or that is newer than the simulated
