@@ -2,10 +2,10 @@
 
 Server side: the microseconds a control cycle spends on one RTDE client's data
 package (sampling the cycle's packet, packing the recipe) for the driver's recipe
-and for ur_rtde's default recipe of about 50 variables, beside the cost of the
-controller's own cycle (``step()`` and ``packet()``) measured in the same run. On
-e-Series timing a cycle is 2 ms: the ratio says how much of the simulated
-controller's time one RTDE client takes.
+and for the 57-variable recipe ur_rtde's receive interface asks of a 5.9
+controller, beside the cost of the controller's own cycle (``step()`` and
+``packet()``) measured in the same run. On e-Series timing a cycle is 2 ms: the
+ratio says how much of the simulated controller's time one RTDE client takes.
 
 Driver side: turning one data package into a real-time packet
 (``rtde.PacketBuilder.build``), beside parsing that packet (``Layout.unpack``, what
@@ -25,6 +25,8 @@ from reachlab.ur import rtde
 
 N = 5_000
 
+# The recipe ur_rtde 1.6.5's RTDEReceiveInterface sends to a 5.9 controller (logged
+# from the simulated UR5's server; 37 of these on 3.3).
 UR_RTDE_DEFAULT = [
     "timestamp",
     "target_q",
@@ -63,12 +65,26 @@ UR_RTDE_DEFAULT = [
     "standard_analog_output1",
     "robot_status_bits",
     "safety_status_bits",
-    "output_int_register_2",
-    "output_int_register_12",
-    "output_double_register_12",
-    "output_double_register_13",
+    "ft_raw_wrench",
     "payload",
     "payload_cog",
+    "output_int_register_2",
+    "output_int_register_12",
+    "output_int_register_13",
+    "output_int_register_14",
+    "output_int_register_15",
+    "output_int_register_16",
+    "output_int_register_17",
+    "output_int_register_18",
+    "output_int_register_19",
+    "output_double_register_12",
+    "output_double_register_13",
+    "output_double_register_14",
+    "output_double_register_15",
+    "output_double_register_16",
+    "output_double_register_17",
+    "output_double_register_18",
+    "output_double_register_19",
 ]
 
 

@@ -43,7 +43,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 import torch
@@ -55,7 +55,7 @@ from reachlab.agents.learners import (
     learner_class,
     make_learner,
 )
-from reachlab.files import write_text
+from reachlab.files import write_atomically, write_text
 
 EPISODE_COLUMNS = (
     "episode", "steps", "experience_s", "return", "length", "final_distance_m",
@@ -182,13 +182,14 @@ class EpisodeLog:
                 raise ValueError(f"{path}: not an episodes file of this version")
             rows = rows[:keep_rows]
         self.rows = len(rows)
+
         # Rewrite what is kept (a resume drops the episodes after its checkpoint).
-        temporary = path.with_name(path.name + ".tmp")
-        with temporary.open("w", newline="") as file:
+        def write(file: IO[str]) -> None:
             writer = csv.writer(file, lineterminator="\n")
             writer.writerow(EPISODE_COLUMNS)
             writer.writerows(rows)
-        os.replace(temporary, path)
+
+        write_atomically(path, write, binary=False)
         self._file = path.open("a", newline="")
         self._writer = csv.writer(self._file, lineterminator="\n")
 

@@ -380,7 +380,7 @@ class SimulatedRobot:
                 if boundary % self._secondary_every == 0
                 else b""
             )
-            sample = self._rtde_sample(packet) if self._rtde_streaming else None
+            sample = self._rtde_sample(packet)
         self.stats.cycles += 1
         # UR sends robot messages (errors, texts) on the primary interface only.
         primary_bytes = b"".join(robot_message(m) for m in messages) + state
@@ -394,25 +394,21 @@ class SimulatedRobot:
                 self._queue(client, primary_bytes)
             elif client.service is Service.SECONDARY and state:
                 self._queue(client, state)
-            elif client.rtde is not None and client.rtde.started and sample is not None:
+            elif client.rtde is not None and client.rtde.started:
                 before = client.rtde.packages_sent
                 packages = client.rtde.packages_due(sample)
                 if packages and self._queue(client, packages):
                     self.stats.rtde_packages_sent += client.rtde.packages_sent - before
 
     def _rtde_sample(self, packet: bytes) -> CycleSample:
-        """What this cycle's RTDE data packages draw on (under the controller lock)."""
+        """What this cycle's RTDE data packages draw on (under the controller lock; the
+        packet bytes exist already, so this costs a microsecond whether or not a client
+        is streaming)."""
         controller = self.controller
         return CycleSample(
             packet, controller.program_state().state == "PLAYING",
             int(controller.robot_mode), int(controller.safety_mode),
         )  # fmt: skip
-
-    @property
-    def _rtde_streaming(self) -> bool:
-        """Whether any RTDE client is synchronizing (the cycle then samples its state)."""
-        with self._clients_lock:
-            return any(c.rtde is not None and c.rtde.started for c in self._clients)
 
     # --- sending --------------------------------------------------------------------
 
