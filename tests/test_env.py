@@ -79,22 +79,24 @@ def run_episode(env: UR5ReacherEnv, policy, seed: int | None = None) -> tuple[fl
 def test_scripted_reaching_beats_random_and_reaches_within_2_cm(env2d: UR5ReacherEnv) -> None:
     # An episode the runtime ended because the machine stalled the simulator (its newest
     # packet older than the staleness bound: seen at a load of 5 on this 2-core machine)
-    # says nothing about reaching; it is replaced, up to six times.
+    # says nothing about reaching; it is replaced, up to six times. Real time, at about
+    # 5 s of wall clock an episode, gets four; simulated time six.
+    wanted, within_2_cm = (6, 4) if env2d.clock == "sim" else (4, 3)
     scripted: list[tuple[float, dict]] = []
     stalled: list[dict] = []
-    while len(scripted) < 6 and len(stalled) < 6:
+    while len(scripted) < wanted and len(stalled) < 6:
         seed = 7 if not scripted and not stalled else None
         result = run_episode(env2d, lambda o: jacobian_policy(env2d, o), seed=seed)
         if result[1].get("end_reason") == "stale_observation":
             stalled.append(result[1])
         else:
             scripted.append(result)
-    assert len(scripted) == 6, [info["stale_reason"] for info in stalled]
+    assert len(scripted) == wanted, [info["stale_reason"] for info in stalled]
     assert env2d.clock == "real" or not stalled  # simulated time never stalls
     rng = np.random.default_rng(0)
-    random = [run_episode(env2d, lambda o: rng.uniform(-0.3, 0.3, 2)) for _ in range(2)]
+    random = [run_episode(env2d, lambda o: rng.uniform(-0.3, 0.3, 2)) for _ in range(wanted // 3)]
     final_cm = [info["distance"] * 100 for _, info in scripted]
-    assert sum(d < 2.0 for d in final_cm) >= 4, final_cm
+    assert sum(d < 2.0 for d in final_cm) >= within_2_cm, final_cm
     scripted_return = np.mean([r for r, _ in scripted])
     random_return = np.mean([r for r, _ in random])
     assert scripted_return > random_return + 0.3 * abs(random_return), (

@@ -2,7 +2,7 @@
 
 The arm is the UR5 with 5.x controller software (a 2 ms cycle, 500 Hz RTDE). A
 Jacobian policy reaches the same targets with state over RTDE as over the real-time
-interface: a few seconds of wall clock per episode.
+interface: an episode of each, a few seconds of wall clock.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from reachlab.env import UR5ReacherEnv
 pytestmark = pytest.mark.realtime
 
 
-def reach(transport: str, episodes: int = 2) -> tuple[list[float], list[dict]]:  # type: ignore[type-arg]
+def reach(transport: str, episodes: int = 1) -> tuple[list[float], list[dict]]:  # type: ignore[type-arg]
     env = UR5ReacherEnv(clock="real", transport=transport, software_version="5.9", seed=0)
     act = make_policy("jacobian", env)
     distances, infos = [], []

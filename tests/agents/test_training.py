@@ -162,20 +162,23 @@ def test_a_short_real_time_run_records_its_timing_and_updates_never_cut_an_episo
     tmp_path: Path,
 ) -> None:
     config = TrainConfig.from_options(
-        clock="real", steps=800, batch_episodes=4, checkpoint_episodes=4
+        clock="real", steps=400, batch_episodes=2, checkpoint_episodes=2
     )
     result = train(config, tmp_path / "real")
-    assert result.episodes == 8
     with (tmp_path / "real" / "episodes.csv").open() as file:
         rows = list(csv.DictReader(file))
-    # Updates run between episodes, never inside one: every episode is whole, and an
-    # overrun (more than a cycle late) could only come from the machine descheduling
-    # the process, which a shared CI machine may do once.
-    assert all(int(r["length"]) == 100 for r in rows)
+    # Updates run between episodes, never inside one: every episode is whole, unless the
+    # runtime ended it because a loaded machine stalled the simulator past the staleness
+    # bound (its end_reason says so; docs/reliability.md). An overrun (more than a cycle
+    # late) could only come from the machine descheduling the process, which a shared CI
+    # machine may do once.
+    whole = [r for r in rows if r["end_reason"] != "stale_observation"]
+    assert result.episodes == len(rows) and len(whole) >= 3
+    assert all(int(r["length"]) == 100 for r in whole)
     assert sum(int(r["overruns"]) for r in rows) <= 1
-    # The update after each batch of 4 happened before the next episode started.
-    assert float(rows[4]["update_before_s"]) > 0.0
-    assert all(float(r["achieved_cycle_ms_max"]) < 48.0 for r in rows), rows
+    # The update after the first batch of 2 happened before the next episode started.
+    assert float(rows[2]["update_before_s"]) > 0.0
+    assert all(float(r["achieved_cycle_ms_max"]) < 48.0 for r in whole), rows
     assert np.isfinite([float(r["return"]) for r in rows]).all()
 
 

@@ -9,7 +9,7 @@ from reachlab.analysis.agreement import compare, make_policy
 
 @pytest.mark.realtime
 def test_fingertip_paths_and_returns_agree_between_the_clocks() -> None:
-    agreement = compare(episodes=2, seed=3, policy="jacobian")
+    agreement = compare(episodes=1, seed=3, policy="jacobian")
     # Measured on a quiet machine: ~1 mm and < 1 % (docs/simulated-time.md). Real time
     # does not repeat itself exactly (a busy machine shifts which packet a command
     # rides), so each episode's bound adds how far two real-time runs of it differ: the

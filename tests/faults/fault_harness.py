@@ -131,6 +131,10 @@ class SimCommand:
                 self.kill()
 
 
+# The simulators' logs, removed when the test process ends (however many tests read them).
+_LOGS = tempfile.TemporaryDirectory(prefix="reachlab-sim-logs-")
+
+
 def start_sim_command(
     ports: dict[Service, int] | None = None,
     nofile: int | None = None,
@@ -161,7 +165,7 @@ def start_sim_command(
 
             resource.setrlimit(resource.RLIMIT_NOFILE, (nofile, nofile))
 
-    log = Path(tempfile.mkstemp(prefix="reachlab-sim-", suffix=".log")[1])
+    log = Path(tempfile.mkstemp(prefix="reachlab-sim-", suffix=".log", dir=_LOGS.name)[1])
     with log.open("w") as stderr:
         process = subprocess.Popen(
             command, stdout=subprocess.PIPE, stderr=stderr, text=True, preexec_fn=limit

@@ -8,6 +8,8 @@
 - a trainer, also in the middle of writing a checkpoint: the resumed run ends
   identical to an uninterrupted one, episode for episode and weight for weight;
 - a study: no worker is left, and the study run again resumes to the same trials.
+The trainer and the study run in simulated time: their kills wait on files, not on the
+wall clock, so they share the machine with the other deterministic tests.
 (tests/faults/test_reproductions.py kills a simulator under a real-time environment:
 the episode ends with the reason.)
 """
@@ -45,8 +47,6 @@ from reachlab.driver.process import DriverConfig, RobotDriver
 from reachlab.sim.server import Service
 from reachlab.ur import urscript
 
-pytestmark = pytest.mark.realtime
-
 HOST_TIME_COLUMNS = ("wall_s", "update_before_s", "slack_share_max")
 
 
@@ -81,6 +81,7 @@ def _free_port() -> int:
 # --- the simulator ----------------------------------------------------------------------
 
 
+@pytest.mark.realtime  # a real-time driver and simulator
 def test_a_killed_simulator_is_reconnected_and_no_stale_motion_is_replayed() -> None:
     ports = {service: _free_port() for service in Service}
     first = start_sim_command(ports)
@@ -132,6 +133,7 @@ RL_PROCESS = textwrap.dedent(
 )
 
 
+@pytest.mark.realtime  # a real-time environment's processes
 def test_a_killed_rl_process_leaves_no_driver_and_no_simulator(tmp_path: Path) -> None:
     script = tmp_path / "rl_process.py"
     script.write_text(RL_PROCESS)

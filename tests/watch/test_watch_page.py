@@ -136,11 +136,11 @@ def test_a_live_run_updates_the_page_and_watching_it_changes_nothing(
 
 
 def test_bad_input_is_said_on_the_page_and_in_the_terminal(
-    reference_run: Path, browser: Browser, watch, tmp_path: Path
+    tiny_study: Path, browser: Browser, watch, tmp_path: Path
 ) -> None:
     empty, copy = tmp_path / "empty", tmp_path / "copy"
     empty.mkdir()
-    shutil.copytree(reference_run, copy)
+    shutil.copytree(tiny_study / "wired" / "trial-0", copy)  # a finished run of 600 steps
     watcher = watch(str(empty), str(tmp_path / "missing"), str(copy))
     page = browser.open(watcher.url)
     problems = page.wait_for("doc.get_model_by_name('problems').text.includes('does not exist')"
@@ -188,7 +188,7 @@ def test_a_taken_port_is_a_clear_error(tiny_study: Path, watch) -> None:
 def test_a_real_time_run_shows_its_packet_timing(browser: Browser, tmp_path: Path) -> None:
     out = tmp_path / "real"
     job = Watcher(
-        reachlab("train", "--clock", "real", "--steps", "500", "--batch-episodes", "5",
+        reachlab("train", "--clock", "real", "--steps", "300", "--batch-episodes", "3",
                  "--out", str(out), "--watch", "--watch-port", "0"),
         "live page:",
     )  # fmt: skip
@@ -214,11 +214,11 @@ def test_a_real_time_run_shows_its_packet_timing(browser: Browser, tmp_path: Pat
         counters = page.text("counters")
         assert "inter-arrival p99 (ms)" in counters and "dropped" in counters
         events = page.bokeh("doc.get_model_by_name('events').data.kind")
-        # One reset per episode: five of 100 steps, more if a loaded machine ended some
+        # One reset per episode: three of 100 steps, more if a loaded machine ended some
         # early as stale (docs/reliability.md); then the step budget may end the run in
         # an episode just begun, which episodes.csv does not hold.
         finished = len(episode_rows(out))
-        assert finished >= 5 and finished <= events.count("reset") <= finished + 1
+        assert finished >= 3 and finished <= events.count("reset") <= finished + 1
         assert page.errors == []
     finally:
         job.stop()

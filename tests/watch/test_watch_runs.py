@@ -156,12 +156,12 @@ def test_a_runs_detail_counts_steps_resets_and_packets(tmp_path: Path, reference
     # A timing log as the driver writes one: 8 ms packets, two dropped, one late.
     arrival = np.cumsum(np.full(2000, 8_000_000)).astype(np.int64)
     arrival[1500] += 30_000_000
-    with TimingLogWriter(reference_run.parent / "with-log" / "timing" / "robot") as writer:
+    with TimingLogWriter(tmp_path / "with-log" / "timing" / "robot") as writer:
         for seq, at in enumerate(arrival):
             writer.add_packet(seq, int(at), seq * 0.008, 2 if seq == 700 else 0,
                               (1 if seq == 700 else 0) | (2 if seq == 1500 else 0))
-    shutil.copytree(reference_run, reference_run.parent / "with-log", dirs_exist_ok=True)
-    other = Run("x", reference_run.parent / "with-log", "with log", "with log")
+    shutil.copytree(reference_run, tmp_path / "with-log", dirs_exist_ok=True)
+    other = Run("x", tmp_path / "with-log", "with log", "with log")
     other.poll()
     detail = views.run_detail(other)
     packets = np.fromfile(other.path / "timing/robot/packets.bin", PACKET_RECORD)

@@ -16,7 +16,6 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -78,18 +77,25 @@ class Page:
         return str(self.bokeh("doc.get_model_by_name(arg).text", name))
 
     def wait_for(self, expression: str, arg: Any = None, timeout_s: float = 20.0) -> Any:
-        """Poll ``expression`` (as :meth:`bokeh`) until it is truthy; its value."""
-        deadline = time.monotonic() + timeout_s
-        value = None
-        while time.monotonic() < deadline:
-            try:
-                value = self.bokeh(expression, arg)
-            except Exception:
-                value = None  # the document is not there yet
-            if value:
-                return value
-            time.sleep(0.2)
-        raise AssertionError(f"waited {timeout_s} s for {expression!r}; last value {value!r}")
+        """Wait until ``expression`` (as :meth:`bokeh`) is truthy; its value, which
+        should be plain data: a Bokeh model sent back brings its whole document with it
+        (about 20 s of serialising on a loaded machine). The page polls it itself."""
+        from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+        polled = (
+            "(arg) => { if (!window.Bokeh || !Bokeh.documents.length) return null;"
+            f" const doc = Bokeh.documents[0]; try {{ return ({expression}); }}"
+            " catch (error) { return null; } }"
+        )
+        try:
+            found = self.page.wait_for_function(polled, arg=arg, polling=100,
+                                                timeout=timeout_s * 1000)  # fmt: skip
+        except PlaywrightTimeout:
+            value = self.page.evaluate(polled, arg)
+            raise AssertionError(
+                f"waited {timeout_s} s for {expression!r}; last value {value!r}"
+            ) from None
+        return found.json_value()
 
 
 @dataclass
@@ -102,7 +108,7 @@ class Browser:
         page.on("console", lambda m: m.type == "error" and opened.errors.append(m.text))
         page.on("pageerror", lambda error: opened.errors.append(f"page error: {error}"))
         page.goto(url)
-        opened.wait_for("doc && doc.get_model_by_name('run-select')")
+        opened.wait_for("doc.get_model_by_name('run-select') !== null")
         return opened
 
 
