@@ -13,6 +13,7 @@ from sb3_contrib import TRPO
 from stable_baselines3 import PPO
 from stable_baselines3.common.distributions import DiagGaussianDistribution, kl_divergence
 
+from reachlab.agents.learners import quiet_logger
 from reachlab.agents.policies import LOG_STD_MAX, LOG_STD_MIN, GaussianMLPPolicy
 
 OBS_DIM = 8
@@ -63,7 +64,7 @@ def std_net_state(policy: GaussianMLPPolicy) -> dict[str, th.Tensor]:
 
 
 def make_trpo(seed: int = 3, **policy_kwargs) -> TRPO:
-    return TRPO(
+    model = TRPO(
         GaussianMLPPolicy,
         TinyReach(),
         n_steps=256,
@@ -73,6 +74,8 @@ def make_trpo(seed: int = 3, **policy_kwargs) -> TRPO:
         seed=seed,
         device="cpu",
     )
+    model.set_logger(quiet_logger())
+    return model
 
 
 @pytest.mark.parametrize("log_std_init", [0.0, -0.7])
@@ -198,6 +201,7 @@ def test_ppo_works_with_the_policy():
         seed=0,
         device="cpu",
     )
+    model.set_logger(quiet_logger())
     before = std_net_state(model.policy)
     model.learn(256)
     after = std_net_state(model.policy)
@@ -234,6 +238,7 @@ def test_save_load_round_trip(tmp_path):
             model.policy.get_log_std(th.as_tensor(obs)).numpy(),
         )
     loaded.set_env(TinyReach())
+    loaded.set_logger(quiet_logger())
     loaded.learn(256, reset_num_timesteps=False)  # and it keeps training
 
 

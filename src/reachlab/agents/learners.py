@@ -193,7 +193,17 @@ def make_learner(settings: LearnerSettings, env: Any, tensorboard_log: str | Non
                 **common,
             )
     seed_exploration(model, settings.seed)
+    if tensorboard_log is None:
+        model.set_logger(quiet_logger())
     return model
+
+
+def quiet_logger() -> Any:
+    """An SB3 logger that records values and writes nowhere. Without one, SB3's ``learn``
+    makes an empty ``SB3-<date>`` folder in the temporary directory on every call."""
+    from stable_baselines3.common.logger import Logger
+
+    return Logger(folder=None, output_formats=[])
 
 
 def _minibatch(batch_steps: int, minibatches: int) -> int:
@@ -223,6 +233,7 @@ __all__ = [
     "Std",
     "learner_class",
     "make_learner",
+    "quiet_logger",
     "seed_exploration",
     "seed_int",
 ]
