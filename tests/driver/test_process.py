@@ -375,7 +375,11 @@ def test_start_fails_clearly_when_nothing_listens() -> None:
     try:
         with pytest.raises(DriverError, match="no packet"):
             driver.start(wait_connected_s=1.0)
-        assert "connect" in driver.status().last_error
+        # The driver says why in its status; on a loaded machine its process may not have
+        # made its first attempt within that second (seen at load 5-11).
+        assert wait_until(lambda: "connect" in driver.status().last_error, 10.0), (
+            driver.status()
+        )
     finally:
         driver.close()
 
