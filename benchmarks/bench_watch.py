@@ -12,6 +12,7 @@ costs nothing measurable when the difference of the means is within that noise.
 
     .venv/bin/python benchmarks/bench_watch.py [--pairs 3] [--steps 1000] [--cycle 0.04]
         [--conditions alone,watched] [--accounts] [--screenshot docs/figures/watch.png]
+        [--realtime-priority N]
 
 ``--conditions`` takes one factor at a time: ``server`` (``--watch``, no browser),
 ``noarm`` (Chromium on the page, the arm view paused), ``watched`` (the arm live),
@@ -206,10 +207,15 @@ CONDITIONS = {
 }
 
 
-def run(out: Path, steps: int, cycle: float, condition: str, screenshot: Path | None) -> dict:
+def run(
+    out: Path, steps: int, cycle: float, condition: str, screenshot: Path | None,
+    priority: int | None = None,
+) -> dict:
     watched = condition != "alone"
     command = [sys.executable, "-m", "reachlab", "train", "--clock", "real", "--steps",
                str(steps), "--cycle", str(cycle), "--batch-episodes", "5", "--out", str(out)]
+    if priority is not None:
+        command += ["--realtime-priority", str(priority)]
     if watched:
         command += ["--watch", "--watch-port", "0"]
     process = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
@@ -367,6 +373,8 @@ def main() -> None:
     parser.add_argument("--accounts", action="store_true",
                         help="print each run's CPU per process and its threads' CPU waits")
     parser.add_argument("--screenshot", type=Path, help="a PNG of the page during a run")
+    parser.add_argument("--realtime-priority", type=int, metavar="N",
+                        help="train with --realtime-priority N (SCHED_FIFO for the 8 ms path)")
     parser.add_argument("--page", help=argparse.SUPPRESS)  # the browser's side, internal
     args = parser.parse_args()
     if args.page:
@@ -389,7 +397,9 @@ def main() -> None:
                 shot = (args.screenshot if condition == "watched" and round_ == args.pairs - 1
                         else None)  # fmt: skip
                 out = Path(scratch) / f"run-{round_}-{condition}"
-                result = run(out, args.steps, args.cycle, condition, shot)
+                result = run(
+                    out, args.steps, args.cycle, condition, shot, args.realtime_priority
+                )
                 results[condition].append(result)
                 print(
                     f"round {round_} {condition:8}: "

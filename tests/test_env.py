@@ -248,3 +248,93 @@ def test_the_arm_is_held_still_while_the_agent_is_not_stepping(env2d: UR5Reacher
     env2d.reset()
     _, _, _, _, info = env2d.step(np.zeros(2))
     assert info["overruns"] == 0  # the gap between episodes is never an overrun
+
+
+def _threads(pid: int) -> dict[int, tuple[int, int]]:
+    """Each thread of process ``pid``: its scheduling policy (0 normal, 1 SCHED_FIFO) and
+    the CPU it has used (clock ticks), from ``/proc/<pid>/task/<tid>/stat``."""
+    from pathlib import Path
+
+    threads = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        # Fields counted from 1; the text after the name's ")" starts at field 3.
+        fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        used = int(fields[14 - 3]) + int(fields[15 - 3])
+        threads[int(task.name)] = (int(fields[41 - 3]), used)
+    return threads
+
+
+def _policy(pid: int) -> dict[int, int]:
+    return {tid: policy for tid, (policy, _) in _threads(pid).items()}
+
+
+def _working_threads_on_fifo(pid: int) -> bool:
+    """Every thread of ``pid`` that has done any work runs with SCHED_FIFO (the idle
+    ones are pools the libraries start at import, before the priority is set)."""
+    import os
+
+    threads = _threads(pid)
+    working = [policy for policy, used in threads.values() if used > 0]
+    return len(working) >= 2 and set(working) == {os.SCHED_FIFO} and (
+        threads[pid][0] == os.SCHED_FIFO
+    )
+
+
+@pytest.mark.realtime
+def test_realtime_priority_puts_the_8_ms_path_on_sched_fifo_and_the_update_off_it() -> None:
+    import os
+    import threading
+
+    from reachlab import pacing
+
+    probe: dict[str, str] = {}
+
+    def try_fifo() -> None:
+        probe["refused"] = pacing.apply_scheduling(realtime_priority=5)
+
+    thread = threading.Thread(target=try_fifo)
+    thread.start()
+    thread.join()
+    if probe["refused"]:
+        pytest.skip(f"this machine refuses SCHED_FIFO ({probe['refused']})")
+    env = UR5ReacherEnv(clock="real", realtime_priority=5, seed=0)
+    try:
+        env.reset(seed=0)
+        for _ in range(5):
+            env.step(env.action_space.sample())
+        factory = env.factory
+        simulator = factory.simulator._process.pid  # type: ignore[union-attr]
+        driver = factory.driver._process.pid  # type: ignore[union-attr]
+        assert _working_threads_on_fifo(simulator), _threads(simulator)  # the whole robot
+        assert _working_threads_on_fifo(driver), _threads(driver)
+        ours = _policy(os.getpid())
+        environment = next(t for t in threading.enumerate() if t.name == "environment")
+        assert ours[environment.native_id] == os.SCHED_FIFO
+        assert ours[threading.get_native_id()] == os.SCHED_FIFO  # the agent, stepping
+        env.pause_for_update()
+        assert _policy(os.getpid())[threading.get_native_id()] == os.SCHED_OTHER
+        env.step(env.action_space.sample())  # back on the robot's clock
+        assert _policy(os.getpid())[threading.get_native_id()] == os.SCHED_FIFO
+    finally:
+        env.close()
+    assert _policy(os.getpid())[threading.get_native_id()] == os.SCHED_OTHER
+
+
+def test_realtime_priority_is_validated_and_changes_nothing_in_simulated_time() -> None:
+    from reachlab.setup import SetupError
+
+    for wrong in (0, 100, 2.5, True):
+        with pytest.raises(SetupError, match="realtime_priority"):
+            UR5ReacherEnv(realtime_priority=wrong)
+    runs = []
+    for priority in (None, 20):
+        env = UR5ReacherEnv(realtime_priority=priority, seed=3)
+        try:
+            observation, _ = env.reset(seed=3)
+            trace = [observation]
+            for _ in range(50):
+                trace.append(env.step(np.full(2, 0.7, dtype=np.float32))[0])
+        finally:
+            env.close()
+        runs.append(np.stack(trace))
+    assert np.array_equal(runs[0], runs[1])

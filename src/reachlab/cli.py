@@ -345,7 +345,7 @@ TRAIN_FLAGS = {
     "software_version": "--software-version", "learner": "--learner", "std": "--std",
     "seed": "--seed", "steps": "--steps", "minutes": "--minutes", "episode_s": "--episode",
     "batch_episodes": "--batch-episodes", "checkpoint_episodes": "--checkpoint-episodes",
-    "collection": "--collection",
+    "collection": "--collection", "realtime_priority": "--realtime-priority",
 }  # fmt: skip
 """The training options' flags by the setup's option names (errors name the flag)."""
 _TRAIN_PARAMETERS = {
@@ -358,6 +358,7 @@ _TRAIN_PARAMETERS = {
     "std": "std", "seed": "seed", "steps": "steps", "minutes": "steps",
     "episode": "episode_s", "batch_episodes": "batch_episodes",
     "checkpoint_episodes": "checkpoint_episodes", "collection": "collection",
+    "realtime_priority": "realtime_priority",
 }  # fmt: skip
 """Each setting parameter of ``reachlab train`` and the run option it sets."""
 
@@ -402,6 +403,11 @@ def train(
     link: str = typer.Option("wired", help="Link model: wired, wifi, trace:FILE."),
     clock: str = typer.Option(None, help="sim or real (default: sim for the simulated UR5)."),
     host: str = typer.Option(None, help="A real UR5's address (runs in real time)."),
+    realtime_priority: int = typer.Option(
+        None,
+        help="Real time: SCHED_FIFO priority 1-99 for the 8 ms path (robot, driver, "
+        "environment thread, the agent while it steps) where the OS permits.",
+    ),
     transport: str = typer.Option(
         "realtime", help="Real time: state over the real-time interface or rtde."
     ),
@@ -461,6 +467,7 @@ def train(
             "program_timing": _key_values(program_timing),
             "agent_latency": agent_latency, "update_latency": update_latency,
             "hidden": _layer_sizes(hidden), "collection": collection,
+            "realtime_priority": realtime_priority,
         }  # fmt: skip
         if host is not None:
             options.update(robot="host", host=host)
@@ -499,6 +506,13 @@ def train(
                     markup=False, highlight=False,
                 )  # fmt: skip
         page = _watch_beside([out], watch_host, watch_port, out, console) if watch else None
+        runtime_setup = config.setup.runtime
+        if watch and runtime_setup.clock == "real" and runtime_setup.realtime_priority is None:
+            console.print(
+                "A page on this machine can delay a real-time run's steps by milliseconds "
+                "(docs/watch.md); --realtime-priority 10 keeps the 8 ms path ahead of it.",
+                markup=False, highlight=False,
+            )  # fmt: skip
         description = f"{config.learner.name.upper()} {config.setup.task.dims}D"
         every = config.learner.batch_episodes
         try:
@@ -659,6 +673,9 @@ def experiment(
     trials: int = typer.Option(5, min=1, help="Trials per setup; trial i uses seed i."),
     clock: str = typer.Option(None, help="sim or real (default: sim for the simulated UR5)."),
     host: str = typer.Option(None, help="A real UR5's address (real time, one trial at a time)."),
+    realtime_priority: int = typer.Option(
+        None, help="Real time: SCHED_FIFO priority 1-99 for each trial's 8 ms path."
+    ),
     backend: str = typer.Option("local", help="local (process pool) or ray."),
     workers: int = typer.Option(None, min=1, help="Trials at once (default: CPU count)."),
     address: str = typer.Option(None, help="Join this Ray cluster (with --backend ray)."),
@@ -707,7 +724,8 @@ def experiment(
         study = load_study(name)
         plan = StudyPlan(
             study, out or Path("studies") / study.name, trials=trials, clock=clock,
-            host=host, minutes=minutes, steps=steps, batch_episodes=batch_episodes,
+            host=host, realtime_priority=realtime_priority, minutes=minutes, steps=steps,
+            batch_episodes=batch_episodes,
         )  # fmt: skip
         if plan.out_dir.exists() and not plan.out_dir.is_dir():
             raise ValueError(f"--out {plan.out_dir} is a file; give a folder for the study")

@@ -19,10 +19,13 @@ way to wait for a deadline and one set of process settings:
   of a held interpreter) in the middle of a cycle.
 - :func:`apply_scheduling`: optional CPU affinity and real-time (``SCHED_FIFO``)
   priority of the calling thread, where the OS permits; off by default everywhere.
+  :func:`leave_realtime` returns a thread to the normal scheduler (the agent's thread
+  while the learner updates: docs/task.md, "Real-time priority").
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import gc
@@ -132,6 +135,32 @@ def apply_scheduling(
     return "; ".join(problems)
 
 
+def realtime_process(realtime_priority: int) -> str:
+    """Give every thread of this process ``SCHED_FIFO`` at ``realtime_priority``: the
+    calling one (threads it starts later inherit it) and those already running (the
+    thread pools numerical libraries start at import). For a process that *is* the 8 ms
+    path, such as the simulated UR5. Returns "" or why it was refused, as
+    :func:`apply_scheduling`."""
+    refused = apply_scheduling(realtime_priority=realtime_priority)
+    if refused:
+        return refused
+    with contextlib.suppress(OSError):
+        for task in os.listdir("/proc/self/task"):
+            with contextlib.suppress(OSError):  # a thread that has just ended
+                os.sched_setscheduler(
+                    int(task), os.SCHED_FIFO, os.sched_param(realtime_priority)
+                )
+    return ""
+
+
+def leave_realtime() -> None:
+    """Return the calling thread to the normal scheduler (``SCHED_OTHER``), e.g. after
+    :func:`apply_scheduling` gave it ``SCHED_FIFO``. Never fails: a thread that was not
+    real-time stays as it was."""
+    with contextlib.suppress(OSError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def check_scheduling(cpus: Iterable[int] | None, realtime_priority: int | None, owner: str) -> None:
     """Raise ValueError naming ``owner`` if the settings can never be valid here."""
     if cpus is not None:
@@ -156,6 +185,8 @@ __all__ = [
     "apply_scheduling",
     "check_scheduling",
     "freeze_garbage",
+    "leave_realtime",
+    "realtime_process",
     "sleep_until_ns",
     "tighten_timer_slack",
     "timer_slack_ns",

@@ -215,9 +215,21 @@ class RuntimeSetup:
     """A step whose newest packet is older is *stale* and ends the episode. None: in real
     time 0.1 s with the wired link, 1 s with a link model (resolved by :class:`Setup`);
     no bound in simulated time."""
+    realtime_priority: int | None = None
+    """Real time: run the 8 ms path (the simulated UR5, the driver's threads, the
+    environment thread, the agent's thread while it steps) with ``SCHED_FIFO`` at this
+    priority (1-99) where the OS permits; None: the normal scheduler. It changes when
+    threads run, never what they compute: simulated time ignores it
+    (docs/task.md, "Real-time priority")."""
 
     def __post_init__(self) -> None:
         _set(self, "kind", choice("runtime", self.kind, RuntimeKind))
+        if self.realtime_priority is not None:
+            priority = self.realtime_priority
+            if type(priority) is not int or not 1 <= priority <= 99:
+                raise SetupError(
+                    "realtime_priority", f"must be an integer from 1 to 99, got {priority!r}"
+                )
         if self.actuation is not None:
             _set(self, "actuation", choice("actuation", self.actuation, Actuation))
         if self.clock is not None:
@@ -640,6 +652,7 @@ OPTIONS: dict[str, Option] = {
     "clock": Option(("runtime", "clock"), show=_show_enum, none_is_default=True),
     "reset_motion": Option(("runtime", "reset_motion"), show=_show_enum),
     "max_observation_age_s": Option(("runtime", "max_observation_age_s"), none_is_default=True),
+    "realtime_priority": Option(("runtime", "realtime_priority"), none_is_default=True),
     "robot": Option(("robot", "kind"), show=_show_enum),
     "host": Option(("robot", "host")),
     "transport": Option(("robot", "transport"), show=_show_enum),

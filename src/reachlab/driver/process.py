@@ -348,7 +348,10 @@ def _driver_main(
         parent_pid,
     )
     # Before the threads start, so that they inherit it.
-    refused = pacing.apply_scheduling(config.cpus, config.realtime_priority)
+    refusals = [pacing.apply_scheduling(config.cpus)]
+    if config.realtime_priority is not None:
+        refusals.append(pacing.realtime_process(config.realtime_priority))
+    refused = "; ".join(r for r in refusals if r)
     if refused:
         driver.last_error = refused
     driver.run()

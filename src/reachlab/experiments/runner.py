@@ -68,6 +68,9 @@ class StudyPlan:
     trials: int = 5
     clock: str | None = None
     host: str | None = None
+    realtime_priority: int | None = None
+    """Real time: ``SCHED_FIFO`` priority for each trial's 8 ms path (see
+    :class:`~reachlab.setup.RuntimeSetup`)."""
     minutes: float | None = None
     """Agent-experience minutes per trial instead of the study's own (reduced scale)."""
     steps: int | None = None
@@ -86,7 +89,7 @@ class StudyPlan:
             for setup in self.study.setups:
                 config = setup.train_config(
                     seed, minutes, clock=self.clock, host=self.host, steps=self.steps,
-                    batch_episodes=self.batch_episodes,
+                    batch_episodes=self.batch_episodes, realtime_priority=self.realtime_priority,
                 )  # fmt: skip
                 trials.append(
                     Trial(setup, seed, config, self.out_dir / setup.slug / f"trial-{seed}")
@@ -100,6 +103,8 @@ class StudyPlan:
             "host": self.host, "minutes": self.minutes, "steps": self.steps,
             "batch_episodes": self.batch_episodes,
             "setups": [s.label for s in self.study.setups],
+            # (only when set: study folders from before the option resume unchanged)
+            **({} if (p := self.realtime_priority) is None else {"realtime_priority": p}),
         }  # fmt: skip
 
 

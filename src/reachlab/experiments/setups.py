@@ -73,6 +73,7 @@ class StudySetup:
         host: str | None = None,
         steps: int | None = None,
         batch_episodes: int | None = None,
+        realtime_priority: int | None = None,
     ) -> TrainConfig:
         """Trial ``seed`` of this setup: ``minutes`` of agent experience (or ``steps``),
         on ``clock`` or the robot at ``host``, with ``batch_episodes`` instead of the
@@ -81,6 +82,8 @@ class StudySetup:
         changes: dict[str, Any] = {} if clock is None else {"clock": clock}
         if host is not None:
             changes.update(robot="host", host=host)
+        if realtime_priority is not None:
+            changes["realtime_priority"] = realtime_priority
         if changes:
             setup = setup.replace(**changes)
         learner = self.config.learner

@@ -102,7 +102,7 @@ class RuntimeFactory:
 
             if self.driver is None:
                 raise RuntimeError("the runtime factory is closed")
-            port = DriverPort(self.driver)
+            port = DriverPort(self.driver, self.setup.runtime.realtime_priority)
         concurrent = self.setup.runtime.kind is RuntimeKind.CONCURRENT
         cls = ConcurrentRuntime if concurrent else SequentialRuntime
         return cls(port, self.task, self.transform, self.runtime_config(seed))
@@ -131,7 +131,9 @@ class RuntimeFactory:
         if robot.kind is Robot.SIM:
             from reachlab.sim.launcher import SimulatorProcess
 
-            self.simulator = SimulatorProcess(self.controller_config(seed))
+            self.simulator = SimulatorProcess(
+                self.controller_config(seed), realtime_priority=setup.runtime.realtime_priority
+            )
             started = self.simulator.start()
             host, realtime, dashboard = started.host, started.realtime, started.dashboard
             rtde, script = started.rtde, started.secondary
@@ -152,6 +154,7 @@ class RuntimeFactory:
                 timing_log_dir=self.timing_log_dir,
                 controller_cycle_s=setup.timing.controller_cycle_s,
                 watchdog_timeout_s=self.watchdog_timeout_s,
+                realtime_priority=setup.runtime.realtime_priority,
             )
         )  # fmt: skip
         self.driver.start()

@@ -80,10 +80,19 @@ def state_from_record(record) -> RobotState:  # type: ignore[no-untyped-def]
 
 
 class DriverPort(RobotPort):
-    """A robot reached through a started :class:`RobotDriver`, on the wall clock."""
+    """A robot reached through a started :class:`RobotDriver`, on the wall clock.
 
-    def __init__(self, driver: RobotDriver) -> None:
+    With ``realtime_priority``, the environment thread runs with ``SCHED_FIFO`` at that
+    priority, and so does the agent's thread from its first wait on the robot until the
+    learner's update (:meth:`pause_for_update`): what it computes in between (the policy,
+    ~1 ms) is short, an update is seconds of work no deadline waits for
+    (docs/task.md, "Real-time priority")."""
+
+    def __init__(self, driver: RobotDriver, realtime_priority: int | None = None) -> None:
         self.driver = driver
+        self.realtime_priority = realtime_priority
+        self._agent_thread: int | None = None  # the thread raised to realtime_priority
+        self._refusal_told = False
         self._latest: RobotState | None = None
         # With an environment thread, it is the driver's only blocking reader and the
         # agent side waits for the states it publishes.
@@ -109,11 +118,34 @@ class DriverPort(RobotPort):
         (:meth:`_environment_loop`), so the step does not wait for the interpreter.
         """
         self._quiet_window = (deadline_ns - _QUIET_BEFORE_NS, deadline_ns + _QUIET_AFTER_NS)
+        if self.realtime_priority is not None and self._agent_thread is None:
+            self._raise_agent_thread()
         pacing.sleep_until_ns(deadline_ns)
+
+    # --- real-time priority ---------------------------------------------------------
+
+    def _apply_priority(self) -> None:
+        refused = pacing.apply_scheduling(realtime_priority=self.realtime_priority)
+        if refused and not self._refusal_told:
+            self._refusal_told = True
+            print(f"reachlab: {refused}; running on the normal scheduler", file=sys.stderr)
+
+    def _raise_agent_thread(self) -> None:
+        self._agent_thread = threading.get_ident()
+        self._apply_priority()
+
+    def pause_for_update(self) -> None:
+        """The learner updates: the agent's thread returns to the normal scheduler until
+        it waits on the robot again."""
+        if self._agent_thread == threading.get_ident():
+            pacing.leave_realtime()
+            self._agent_thread = None
 
     # --- packets --------------------------------------------------------------------
 
     def next_state(self, timeout_s: float) -> RobotState | None:
+        if self.realtime_priority is not None and self._agent_thread is None:
+            self._raise_agent_thread()
         if self._thread is None:
             record = self.driver.wait_packet(timeout_s)
             if record is None:
@@ -187,6 +219,8 @@ class DriverPort(RobotPort):
         self._thread.start()
 
     def _environment_loop(self, update: Callable[[RobotState], None]) -> None:
+        if self.realtime_priority is not None:
+            self._apply_priority()
         try:
             while self._running:
                 record = self.driver.wait_packet(_POLL_S)
@@ -209,6 +243,7 @@ class DriverPort(RobotPort):
             self._failure = error
 
     def close(self) -> None:
+        self.pause_for_update()  # the agent's thread (if it closes) leaves real-time priority
         self._running = False
         if self._thread is not None:
             self._thread.join(timeout=2.0)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import sys
 from dataclasses import dataclass
 
 from reachlab import pacing
@@ -36,8 +37,12 @@ class SimulatorProcess:
         self,
         controller_config: ControllerConfig | None = None,
         server_config: ServerConfig | None = None,
+        realtime_priority: int | None = None,
     ) -> None:
+        """``realtime_priority``: run the robot's threads with ``SCHED_FIFO`` at this
+        priority where the OS permits (a refusal is printed once; it runs on without)."""
         self.controller_config = controller_config or ControllerConfig()
+        self.realtime_priority = realtime_priority
         self.server_config = server_config or ServerConfig.on_free_ports()
         self._process: multiprocessing.process.BaseProcess | None = None
         self._stop: StopLine | None = None
@@ -58,7 +63,7 @@ class SimulatorProcess:
             target=_serve,
             args=(
                 self.controller_config, self.server_config, sender, self._stop.child_end,
-                os.getpid(),
+                os.getpid(), self.realtime_priority,
             ),
             name="reachlab-sim",
             daemon=True,
@@ -93,10 +98,17 @@ def _serve(
     sender: object,
     stop: object,
     parent_pid: int,
+    realtime_priority: int | None = None,
 ) -> None:
     try:
         robot = SimulatedRobot(controller_config, server_config)
         pacing.freeze_garbage()  # this process is the robot: keep collections short
+        if realtime_priority is not None:
+            # Before the robot's threads start, so that they inherit it: the whole process
+            # is the robot.
+            refused = pacing.realtime_process(realtime_priority)
+            if refused:
+                print(f"reachlab-sim: {refused}; running on the normal scheduler", file=sys.stderr)
         robot.start()
     except (OSError, ValueError) as error:
         sender.send(str(error))  # type: ignore[attr-defined]
