@@ -178,3 +178,31 @@ def test_pose_records_fit_their_header(reference_run: Path):
     header = json.loads((reference_run / "steplog" / "steplog.json").read_text())
     assert header["poses"]["itemsize"] == POSE_RECORD.itemsize
     assert header["steps"]["itemsize"] == STEP_RECORD.itemsize
+
+
+def test_the_page_stops_on_ctrl_c_even_when_started_in_the_background(tmp_path: Path):
+    """A script's background job inherits an ignored SIGINT (and Python then installs no
+    Ctrl-C handler); ``reachlab watch`` still stops on it, as it says it does."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    process = subprocess.Popen(
+        [sys.executable, "-m", "reachlab", "watch", "--port", "0", str(tmp_path)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )  # fmt: skip
+    try:
+        assert process.stdout is not None
+        for line in process.stdout:
+            if "the page is at" in line:
+                break
+        started = time.monotonic()
+        process.send_signal(signal.SIGINT)
+        assert process.wait(timeout=30) == 0
+        assert time.monotonic() - started < 30
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()

@@ -216,6 +216,10 @@ def serve(
     server = WatchServer(paths, host, port, fps=fps, token=token, announce=warn)
     # SIGTERM (a service manager, or the job that started this page) stops it as Ctrl-C does.
     signal.signal(signal.SIGTERM, lambda *_: server.stop_soon())
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        # Started in the background by a script (whose jobs inherit an ignored SIGINT, so
+        # Python installs no Ctrl-C handler): the page stops on SIGINT all the same.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     say(f"reachlab watch: the page is at {server.url}")
     if server.token is not None:
         say("  (the address carries the page's access token; a request without it is refused)")
