@@ -200,7 +200,8 @@ def test_the_page_stops_on_ctrl_c_even_when_started_in_the_background(tmp_path: 
                 break
         started = time.monotonic()
         process.send_signal(signal.SIGINT)
-        assert process.wait(timeout=30) == 0
+        # 0 once serving; 130 (the CLI's Ctrl-C exit) if it came before the serving loop
+        assert process.wait(timeout=30) in (0, 130)
         assert time.monotonic() - started < 30
     finally:
         if process.poll() is None:
