@@ -71,7 +71,7 @@ def test_a_refused_experiment_leaves_no_folder(tmp_path: Path) -> None:
         (["--action-delay", "soon"], "--action-delay: bad delay spec 'soon'"),
         (["--runtime", "sequential", "--action-delay", "exponential:0.08"],
          "--action-delay: needs the concurrent runtime"),
-        (["--realtime-priority", "0"], "--realtime-priority: must be an integer from 1 to 99"),
+        (["--realtime-priority", "0"], "--realtime-priority: must be an integer in [1, 99], got 0"),
     ],
 )  # fmt: skip
 def test_a_refused_train_names_the_flag_and_leaves_no_folder(

@@ -170,14 +170,18 @@ def check_scheduling(cpus: Iterable[int] | None, realtime_priority: int | None, 
         available = os.cpu_count() or 1
         if max(cpu_list) >= available:
             raise ValueError(f"{owner}: cpus {cpu_list} name a CPU beyond the {available} here")
-    if realtime_priority is not None:
-        low = os.sched_get_priority_min(os.SCHED_FIFO)
-        high = os.sched_get_priority_max(os.SCHED_FIFO)
-        if not isinstance(realtime_priority, int) or not low <= realtime_priority <= high:
-            raise ValueError(
-                f"{owner}: realtime_priority must be an integer in [{low}, {high}], "
-                f"got {realtime_priority!r}"
-            )
+    if realtime_priority is not None and (problem := priority_problem(realtime_priority)):
+        raise ValueError(f"{owner}: realtime_priority {problem}")
+
+
+def priority_problem(realtime_priority: object) -> str:
+    """"" if ``realtime_priority`` is a ``SCHED_FIFO`` priority this OS has, else what is
+    wrong with it ("must be an integer in [1, 99], got 0")."""
+    low = os.sched_get_priority_min(os.SCHED_FIFO)
+    high = os.sched_get_priority_max(os.SCHED_FIFO)
+    if type(realtime_priority) is not int or not low <= realtime_priority <= high:
+        return f"must be an integer in [{low}, {high}], got {realtime_priority!r}"
+    return ""
 
 
 __all__ = [
@@ -186,6 +190,7 @@ __all__ = [
     "check_scheduling",
     "freeze_garbage",
     "leave_realtime",
+    "priority_problem",
     "realtime_process",
     "sleep_until_ns",
     "tighten_timer_slack",

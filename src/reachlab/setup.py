@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
 
+from reachlab import pacing
 from reachlab.delays.actuation import ActuationDelaySpec
 from reachlab.delays.link import LinkSpec
 from reachlab.delays.models import DelaySpec
@@ -224,12 +225,10 @@ class RuntimeSetup:
 
     def __post_init__(self) -> None:
         _set(self, "kind", choice("runtime", self.kind, RuntimeKind))
-        if self.realtime_priority is not None:
-            priority = self.realtime_priority
-            if type(priority) is not int or not 1 <= priority <= 99:
-                raise SetupError(
-                    "realtime_priority", f"must be an integer from 1 to 99, got {priority!r}"
-                )
+        if self.realtime_priority is not None and (
+            problem := pacing.priority_problem(self.realtime_priority)
+        ):
+            raise SetupError("realtime_priority", problem)
         if self.actuation is not None:
             _set(self, "actuation", choice("actuation", self.actuation, Actuation))
         if self.clock is not None:
