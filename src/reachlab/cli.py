@@ -704,7 +704,7 @@ def experiment(
     from rich.console import Console
 
     from reachlab.experiments.results import FIGURE_FILES, make_figures
-    from reachlab.experiments.runner import StudyPlan, run_study
+    from reachlab.experiments.runner import StudyPlan, TrialsFailed, run_study
     from reachlab.experiments.setups import built_in_studies, load_study
     from reachlab.files import FolderInUse
 
@@ -749,6 +749,12 @@ def experiment(
                     reuse=reuse or (), progress=show, trust=trust,
                 )  # fmt: skip
             make_figures(plan.out_dir, study)
+        except TrialsFailed as failed:
+            # Not a refusal (exit 2): the study ran, and re-running it finishes it.
+            if page is not None:
+                page.stop()
+            typer.echo(f"reachlab experiment: {failed}", err=True)
+            raise typer.Exit(code=1) from failed
         except BaseException:
             if page is not None:
                 page.stop()

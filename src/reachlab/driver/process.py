@@ -236,9 +236,29 @@ class RobotDriver:
         if wait_connected_s is not None:
             self.wait_connected(wait_connected_s)
 
+    START_TIMEOUT_S = 60.0
+    """How long the driver's process may take to start (spawn, imports) before it
+    connects. Apart from ``wait_connected``'s timeout: on a busy machine, several
+    trials starting at once take seconds to import, and that says nothing of the
+    controller (docs/driver.md)."""
+
     def wait_connected(self, timeout_s: float) -> None:
-        """Block until the first packet arrived (raises :class:`DriverError` on timeout)."""
+        """Block until the first packet arrived (raises :class:`DriverError` on timeout).
+
+        ``timeout_s`` counts from the moment the driver's process is running (its first
+        status heartbeat), so a slow start on a loaded machine is not a silent controller.
+        """
         assert self._packets is not None
+        start_deadline = time.monotonic() + self.START_TIMEOUT_S
+        while self.status().heartbeat_ns == 0:
+            if self._packets.wait_newer(0, 0.05) > 0:
+                return
+            self._check_alive()
+            if time.monotonic() > start_deadline:
+                raise DriverError(
+                    f"driver process {self.config.name} did not start within "
+                    f"{self.START_TIMEOUT_S:g} s"
+                )
         if self._packets.wait_newer(0, timeout_s) > 0:
             return
         status = self.status()

@@ -15,6 +15,11 @@ time. A Ray task sends its results back (the trial's files, a few hundred kB), s
 they land in ``OUT`` whichever machine ran it. In simulated time both backends give
 identical results.
 
+A trial that fails does not stop the others: each runs to its end, the failed one's
+traceback is written to ``OUT/<setup>/trial-<i>/failure.txt``, and the study then
+raises :class:`TrialsFailed` naming every failed trial. Running the same command again
+runs (or resumes) the failed ones; the finished ones are kept.
+
 Reuse: in simulated time a trial is a pure function of its configuration (seed
 included), so ``reuse`` names earlier study folders whose finished trials of the same
 configuration are copied instead of run again (the baseline recurs in most studies).
@@ -29,6 +34,7 @@ import os
 import shutil
 import tempfile
 import time
+import traceback
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -43,6 +49,30 @@ from reachlab.lifetime import exit_with_parent
 
 BACKENDS = ("local", "ray")
 RESULT_FILES = ("config.json", "episodes.csv", "summary.json", "learning-curve.png")
+FAILURE_FILE = "failure.txt"
+"""A failed trial's traceback, in its folder (removed when the trial later finishes)."""
+
+
+class TrialsFailed(RuntimeError):
+    """Some trials of a study failed; every other trial ran to its end."""
+
+    def __init__(self, failures: Sequence[tuple[Path, BaseException]]) -> None:
+        self.failures = list(failures)
+        lines = [
+            f"{run_dir}: {type(error).__name__}: {_first_line(error)} "
+            f"(traceback in {run_dir / FAILURE_FILE})"
+            for run_dir, error in self.failures
+        ]
+        super().__init__(
+            f"{len(lines)} trial{'s' if len(lines) != 1 else ''} failed:\n  "
+            + "\n  ".join(lines)
+            + "\nthe other trials are kept; run the same command again to run the failed ones"
+        )
+
+
+def _first_line(error: BaseException) -> str:
+    text = str(error).strip()
+    return " ".join(text.split()) if text else "(no message)"
 
 
 @dataclass(frozen=True)
@@ -146,6 +176,13 @@ def _store_results(run_dir: Path, files: dict[str, bytes]) -> None:
         if target.exists() and target.read_bytes() == files[name]:
             continue
         write_bytes(target, files[name])
+    (run_dir / FAILURE_FILE).unlink(missing_ok=True)
+
+
+def _record_failure(run_dir: Path, error: BaseException) -> None:
+    """Keep a failed trial's traceback (a worker's own, where it has one) in its folder."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    write_bytes(run_dir / FAILURE_FILE, "".join(traceback.format_exception(error)).encode())
 
 
 # --- the study --------------------------------------------------------------------------
@@ -192,6 +229,8 @@ def run_study(
     try:
         with exclusive(plan.out_dir, "reachlab experiment"):
             return _run_study(plan, backend, workers, address, real_time, reuse, progress, trust)
+    except TrialsFailed:
+        raise  # the folder keeps the failures' tracebacks and any finished trial
     except BaseException:
         if created and not any(plan.out_dir.glob("*/trial-*/episodes.csv")):
             shutil.rmtree(plan.out_dir, ignore_errors=True)
@@ -220,12 +259,15 @@ def _run_study(
             progress(done, len(trials), steps, total_steps)
 
     report()
+    failures: list[tuple[Path, BaseException]] = []
     if pending:
         runner = _run_local if backend == "local" else _run_ray
-        runner(pending, workers, address, real_time, report, trust)
+        failures = runner(pending, workers, address, real_time, report, trust)
     outcome.ran = pending
     outcome.wall_s = time.perf_counter() - started
     report()
+    if failures:
+        raise TrialsFailed(failures)
     return outcome
 
 
@@ -300,10 +342,22 @@ def _steps_done(trial: Trial) -> int:
     return min(trial.config.budget.steps, rows * trial.config.episode_steps)
 
 
+def _finish(trial: Trial, result: Callable[[], dict[str, bytes]],
+            failures: list[tuple[Path, BaseException]]) -> None:  # fmt: skip
+    """Store a trial's results, or record its failure (and go on with the others)."""
+    try:
+        files = result()
+    except Exception as error:
+        _record_failure(trial.run_dir, error)
+        failures.append((trial.run_dir, error))
+    else:
+        _store_results(trial.run_dir, files)
+
+
 def _run_local(
     pending: list[Trial], workers: int, address: str | None, real_time: bool,
     report: Callable[[], None], trust: bool,
-) -> None:  # fmt: skip
+) -> list[tuple[Path, BaseException]]:  # fmt: skip
     # Workers end with this process, however it ends: a killed study leaves no worker
     # behind (its trials resume when the study runs again).
     with ProcessPoolExecutor(
@@ -313,18 +367,20 @@ def _run_local(
         futures = {
             pool.submit(run_trial, t.config.to_json(), str(t.run_dir), trust): t for t in pending
         }
+        failures: list[tuple[Path, BaseException]] = []
         waiting = set(futures)
         while waiting:
             finished, waiting = wait(waiting, timeout=1.0, return_when=FIRST_COMPLETED)
             for future in finished:
-                _store_results(futures[future].run_dir, future.result())
+                _finish(futures[future], future.result, failures)
             report()
+    return failures
 
 
 def _run_ray(
     pending: list[Trial], workers: int, address: str | None, real_time: bool,
     report: Callable[[], None], trust: bool,
-) -> None:  # fmt: skip
+) -> list[tuple[Path, BaseException]]:  # fmt: skip
     import ray
 
     started_here = not ray.is_initialized()
@@ -336,12 +392,14 @@ def _run_ray(
     try:
         remote = ray.remote(num_cpus=2 if real_time else 1)(run_trial)
         refs = {remote.remote(t.config.to_json(), str(t.run_dir), trust): t for t in pending}
+        failures: list[tuple[Path, BaseException]] = []
         waiting = list(refs)
         while waiting:
             done, waiting = ray.wait(waiting, num_returns=1, timeout=1.0)
             for ref in done:
-                _store_results(refs[ref].run_dir, ray.get(ref))
+                _finish(refs[ref], lambda ref=ref: ray.get(ref), failures)
             report()
+        return failures
     finally:
         if started_here:
             ray.shutdown()
@@ -352,6 +410,7 @@ __all__ = [
     "StudyOutcome",
     "StudyPlan",
     "Trial",
+    "TrialsFailed",
     "run_study",
     "run_trial",
 ]
