@@ -6,9 +6,10 @@ import csv
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from reachlab.experiments.results import make_figures
+from reachlab.experiments.results import make_figures, paired_difference
 from reachlab.experiments.runner import StudyPlan, run_study
 from reachlab.experiments.setups import (
     StudyError,
@@ -66,6 +67,12 @@ BAD_STUDIES = [
     ("name = [\n", "not valid TOML"),
     ('name = "x"\nversion = 1\nminutes = 1\n[[setup]]\nlabel = "a"\nlink = "pigeon"\n',
      "pigeon"),
+    ('name = "x"\nversion = 1\nminutes = 1\n[[setup]]\nlabel = "a"\n[[setup]]\nlabel = "b"\n'
+     'compare_to = "c"\n', "compare_to must name another setup"),
+    ('name = "x"\nversion = 1\nminutes = 1\n[[setup]]\nlabel = "a"\ncompare_to = "a"\n',
+     "compare_to must name another setup"),
+    ('name = "x"\nversion = 1\nminutes = 1\n[[setup]]\nlabel = "a"\ncompare_to = 3\n',
+     "compare_to must be a setup's label"),
 ]  # fmt: skip
 
 
@@ -87,6 +94,32 @@ def test_a_users_study_file_loads_like_the_built_in_ones(tmp_path: Path) -> None
         load_study(tmp_path / "missing.toml")
 
 
+def test_each_setup_is_compared_with_the_first_or_its_compare_to() -> None:
+    study = load_study("actuation-delay")
+    pairs = {s.label: (r.label if (r := study.reference(s)) else None) for s in study.setups}
+    assert pairs == {
+        "no delay": None,
+        "sleep, exponential 2 ms": "no delay",
+        "queue, exponential 2 ms": "no delay",
+        "no delay, t 16 ms": "no delay",
+        "sleep, exponential 2 ms, t 16 ms": "no delay, t 16 ms",
+        "queue, exponential 2 ms, t 16 ms": "no delay, t 16 ms",
+    }
+
+
+def test_the_paired_difference_is_seed_by_seed_with_a_paired_t_test() -> None:
+    from scipy import stats
+
+    a = {0: -50.0, 1: -60.0, 2: -55.0, 3: -40.0}
+    b = {0: -45.0, 1: -52.0, 2: -51.0, 4: -10.0}  # seed 3 and 4 unpaired: left out
+    diff = paired_difference(a, b)
+    assert diff["n"] == 3 and diff["mean"] == pytest.approx(-17.0 / 3)
+    assert diff["se"] == pytest.approx(np.std([-5.0, -8.0, -4.0], ddof=1) / np.sqrt(3))
+    assert diff["p"] == pytest.approx(stats.ttest_rel([-50, -60, -55], [-45, -52, -51]).pvalue)
+    assert paired_difference(a, dict(a))["p"] == 1.0  # identical runs
+    assert np.isnan(paired_difference({0: 1.0}, {0: 2.0})["p"])  # one seed: no test
+
+
 # --- running studies --------------------------------------------------------------------
 
 
@@ -105,6 +138,12 @@ def test_each_study_runs_end_to_end_at_reduced_scale(name: str, tmp_path: Path) 
             a = rows(plan.out_dir / "run-a" / f"trial-{seed}" / "episodes.csv")
             b = rows(plan.out_dir / "run-b" / f"trial-{seed}" / "episodes.csv")
             assert a == b
+        # ... which the summary's paired comparison shows as no difference at all.
+        table = (plan.out_dir / "summary.md").read_text()
+        assert "| run B | run A | 2 | +0.0 ± 0.0 | 1.000 | +0.0 ± 0.0 | 1.000 |" in table
+    for label, row in summary.items():
+        reference = study.reference(study.setup(label))
+        assert row["compared_to"] == (reference.label if reference else "")
 
 
 def test_an_interrupted_study_reruns_only_what_is_unfinished(tmp_path: Path) -> None:

@@ -8,8 +8,12 @@ and writes into ``OUT``:
   band; with the study's ``overlay_trials`` (repeatability) every trial's curve too;
 - ``learning-curves-steps.png`` — the same against agent steps;
 - ``summary.md`` and ``summary.csv`` — per setup: trials, the average return of the
-  last 20 episodes and of the first 20 (mean ± standard error across trials), the
-  final distance of the last 20 episodes in cm, and the trials' total wall time.
+  whole run, of the last 20 episodes and of the first 20 (mean ± standard error across
+  trials), the final distance of the last 20 episodes in cm, and the trials' total
+  wall time; then each setup against the one it is compared with (the study's first,
+  or its ``compare_to``): the difference per seed (the same initial networks and
+  targets in both) of the whole run's and the last 20 episodes' average return, mean ±
+  standard error, with a two-sided paired t-test over the seeds both have finished.
 
 Each file is written whole (a temporary file, then renamed). ``reachlab plot OUT``
 runs this on its own, e.g. while a study is still running.
@@ -20,11 +24,16 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from reachlab.analysis.curves import (
+    EpisodeTable,
     learning_curve,
+    mean_and_stderr,
     plot_learning_curves,
     read_episodes,
     summary_row,
@@ -35,7 +44,48 @@ from reachlab.files import write_text
 SUMMARY_COLUMNS = (
     "setup", "trials", "last_20_return_mean", "last_20_return_se", "first_20_return_mean",
     "first_20_return_se", "final_distance_cm_mean", "final_distance_cm_se", "wall_s",
+    "all_return_mean", "all_return_se", "compared_to", "paired_seeds",
+    "all_return_diff", "all_return_diff_se", "all_return_p",
+    "last_20_return_diff", "last_20_return_diff_se", "last_20_return_p",
 )  # fmt: skip
+"""``summary.csv``'s columns (the comparison columns are empty for the first setup)."""
+
+
+def _seed(trial: Path) -> int:
+    return int(trial.name.split("-")[1])
+
+
+def _per_seed(
+    tables: list[EpisodeTable], paths: list[Path], last: int
+) -> dict[int, tuple[float, float]]:
+    """Per seed: (the whole run's average return, its last ``last`` episodes')."""
+    return {
+        _seed(path): (_finite_mean(t.return_), _finite_mean(t.return_[-last:]))
+        for t, path in zip(tables, paths, strict=True)
+    }
+
+
+def _finite_mean(values: np.ndarray) -> float:
+    finite = values[np.isfinite(values)]
+    return float(finite.mean()) if finite.size else math.nan
+
+
+def paired_difference(a: dict[int, float], b: dict[int, float]) -> dict[str, float]:
+    """``a − b`` over the seeds both have: mean, standard error, count, and the two-sided
+    paired t-test's p (NaN with fewer than two seeds; 1.0 when every difference is 0,
+    as for identical runs)."""
+    from scipy import stats  # only where a summary is made
+
+    seeds = sorted(set(a) & set(b))
+    differences = np.array([a[s] - b[s] for s in seeds], dtype=np.float64)
+    mean, stderr, count = mean_and_stderr(differences)
+    if len(seeds) < 2:
+        p = math.nan
+    elif np.all(differences == 0.0):
+        p = 1.0
+    else:
+        p = float(stats.ttest_rel([a[s] for s in seeds], [b[s] for s in seeds]).pvalue)
+    return {"mean": float(mean), "se": float(stderr), "n": int(count), "p": p}
 
 
 def finished_trials(out_dir: Path, study: Study) -> dict[str, list[Path]]:
@@ -67,9 +117,24 @@ def make_figures(out_dir: str | Path, study: Study) -> dict[str, Any]:
         label: [read_episodes(p / "episodes.csv") for p in paths] for label, paths in trials.items()
     }
     rows: dict[str, dict[str, Any]] = {}
+    per_seed = {label: _per_seed(tables[label], paths, 20) for label, paths in trials.items()}
     for label, paths in trials.items():
         figures = summary_row(tables[label], last=20)
         wall = sum(json.loads((p / "summary.json").read_text())["wall_s"] for p in paths)
+        whole_run, whole_run_se, _ = mean_and_stderr([v[0] for v in per_seed[label].values()])
+        reference = study.reference(study.setup(label))
+        comparison: dict[str, Any] = {"compared_to": "", "paired_seeds": ""}
+        if reference is not None and reference.label in per_seed:
+            mine, theirs = per_seed[label], per_seed[reference.label]
+            comparison = {"compared_to": reference.label}
+            for index, name in ((0, "all_return"), (1, "last_20_return")):
+                diff = paired_difference(
+                    {s: v[index] for s, v in mine.items()}, {s: v[index] for s, v in theirs.items()}
+                )
+                comparison.update({
+                    "paired_seeds": diff["n"], f"{name}_diff": diff["mean"],
+                    f"{name}_diff_se": diff["se"], f"{name}_p": diff["p"],
+                })  # fmt: skip
         rows[label] = {
             "setup": label,
             "trials": len(paths),
@@ -80,6 +145,9 @@ def make_figures(out_dir: str | Path, study: Study) -> dict[str, Any]:
             "final_distance_cm_mean": figures["final_distance_cm_mean"],
             "final_distance_cm_se": figures["final_distance_cm_se"],
             "wall_s": wall,
+            "all_return_mean": float(whole_run),
+            "all_return_se": float(whole_run_se),
+            **comparison,
         }
     title = f"{study.name} (v{study.version}): {study.description}"
     for x, name in (
@@ -107,8 +175,14 @@ def _summary_csv(rows: dict[str, dict[str, Any]]) -> str:
     writer = csv.DictWriter(buffer, SUMMARY_COLUMNS, lineterminator="\n")
     writer.writeheader()
     for row in rows.values():
-        writer.writerow(row)
+        writer.writerow({k: row.get(k, "") for k in SUMMARY_COLUMNS})
     return buffer.getvalue()
+
+
+def _p_text(p: float) -> str:
+    if math.isnan(p):
+        return "—"
+    return "< 0.001" if p < 0.001 else f"{p:.3f}"
 
 
 def _summary_markdown(study: Study, rows: dict[str, dict[str, Any]]) -> str:
@@ -117,20 +191,49 @@ def _summary_markdown(study: Study, rows: dict[str, dict[str, Any]]) -> str:
         "",
         study.description,
         "",
-        "| setup | trials | average return, last 20 episodes | first 20 episodes "
+        "| setup | trials | average return, whole run | last 20 episodes | first 20 episodes "
         "| final distance, last 20 (cm) | wall time |",
-        "|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|",
     ]
     for row in rows.values():
         lines.append(
             f"| {row['setup']} | {row['trials']} "
+            f"| {row['all_return_mean']:.1f} ± {row['all_return_se']:.1f} "
             f"| {row['last_20_return_mean']:.1f} ± {row['last_20_return_se']:.1f} "
             f"| {row['first_20_return_mean']:.1f} ± {row['first_20_return_se']:.1f} "
             f"| {row['final_distance_cm_mean']:.2f} ± {row['final_distance_cm_se']:.2f} "
             f"| {row['wall_s'] / 60:.1f} min |"
         )
     lines += ["", "Mean ± standard error across trials (trial i of every setup uses seed i)."]
+    compared = [row for row in rows.values() if row.get("compared_to")]
+    if compared:
+        lines += [
+            "",
+            "| setup | compared with | seeds | whole run: difference in average return | p "
+            "| last 20 episodes: difference | p |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for row in compared:
+            lines.append(
+                f"| {row['setup']} | {row['compared_to']} | {row['paired_seeds']} "
+                f"| {row['all_return_diff']:+.1f} ± {row['all_return_diff_se']:.1f} "
+                f"| {_p_text(row['all_return_p'])} "
+                f"| {row['last_20_return_diff']:+.1f} ± {row['last_20_return_diff_se']:.1f} "
+                f"| {_p_text(row['last_20_return_p'])} |"
+            )
+        lines += [
+            "",
+            "Differences are the setup's minus the compared one's, seed by seed (the same "
+            "initial networks and targets), mean ± standard error; p: two-sided paired "
+            "t-test over those seeds.",
+        ]
     return "\n".join(lines) + "\n"
 
 
-__all__ = ["FIGURE_FILES", "SUMMARY_COLUMNS", "finished_trials", "make_figures"]
+__all__ = [
+    "FIGURE_FILES",
+    "SUMMARY_COLUMNS",
+    "finished_trials",
+    "make_figures",
+    "paired_difference",
+]

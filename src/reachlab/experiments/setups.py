@@ -16,6 +16,11 @@ runtime, no delays, wired link, TRPO):
     label = "8 ms"
     cycle_s = 0.008
 
+Each setup but the first is compared with the first in the study's summary (paired by
+seed); ``compare_to = "LABEL"`` names another setup of the study to compare it with
+instead (the actuation-delay study compares its ``t 16 ms`` setups with ``no delay, t
+16 ms``). It changes no trial.
+
 The study's own files ship in ``reachlab/experiments/studies/`` (:data:`BUILT_IN`
 names them); a user's file is loaded the same way by its path. Every field is
 checked when the file is loaded, and a bad one is an error naming the file, the
@@ -39,7 +44,7 @@ SETUP_KEYS = (
     "label", "dims", "cycle_s", "control", "reward", "runtime", "action_delay",
     "actuation_delay", "link", "episode_s", "speedj_t_s", "program_timing",
     "agent_latency", "update_latency", "learner", "std", "hidden", "batch_episodes",
-    "collection",
+    "collection", "compare_to",
 )  # fmt: skip
 """What a setup may change: the setup elements of the study (docs/study.md) and the
 learner. The names are the flat options of :mod:`reachlab.setup`."""
@@ -57,6 +62,8 @@ class StudySetup:
 
     label: str
     config: TrainConfig = field(default_factory=TrainConfig)
+    compare_to: str | None = None
+    """The label of the setup this one is compared with (None: the study's first)."""
 
     @property
     def slug(self) -> str:
@@ -114,6 +121,12 @@ class Study:
                 return setup
         raise KeyError(f"study {self.name!r} has no setup {label!r}")
 
+    def reference(self, setup: StudySetup) -> StudySetup | None:
+        """The setup ``setup`` is compared with in the summary (None for the first)."""
+        if setup.compare_to is not None:
+            return self.setup(setup.compare_to)
+        return None if setup is self.setups[0] else self.setups[0]
+
 
 def built_in_studies() -> tuple[str, ...]:
     """Names of the studies that ship with reachlab."""
@@ -162,6 +175,15 @@ def parse_study(text: str, source: str = "<text>") -> Study:
     slugs = [s.slug for s in setups]
     if len(set(slugs)) != len(slugs):
         raise StudyError(f"{source}: setup labels must differ (as folder names: {slugs})")
+    labels = [s.label for s in setups]
+    for setup in setups:
+        if setup.compare_to is not None and (
+            setup.compare_to not in labels or setup.compare_to == setup.label
+        ):
+            raise StudyError(
+                f"{source}, setup {setup.label!r}: compare_to must name another setup of "
+                f"the study ({labels}), got {setup.compare_to!r}"
+            )
     overlay = data.get("overlay_trials", False)
     if not isinstance(overlay, bool):
         raise StudyError(f"{source}: overlay_trials must be true or false, got {overlay!r}")
@@ -181,14 +203,17 @@ def _parse_setup(raw: Any, index: int, source: str) -> StudySetup:
     unknown = sorted(set(raw) - set(SETUP_KEYS))
     if unknown:
         raise StudyError(f"{where}: unknown keys {unknown}; allowed: {list(SETUP_KEYS)}")
-    options = {k: v for k, v in raw.items() if k != "label"}
+    options = {k: v for k, v in raw.items() if k not in ("label", "compare_to")}
+    compare_to = raw.get("compare_to")
+    if compare_to is not None and not isinstance(compare_to, str):
+        raise StudyError(f"{where}: compare_to must be a setup's label, got {compare_to!r}")
     try:
         # Parsed here, once: what the environment would refuse is refused now,
         # before any trial starts.
         config = TrainConfig.from_options(**options)
     except (TypeError, ValueError) as error:
         raise StudyError(f"{where}: {error}") from None
-    return StudySetup(label.strip(), config)
+    return StudySetup(label.strip(), config, compare_to.strip() if compare_to else None)
 
 
 __all__ = [
