@@ -62,9 +62,9 @@ def test_a_failed_trial_leaves_the_others_running_and_reruns_alone(tmp_path: Pat
     """One trial of a study fails: the rest run to their end, the study names the failed
     one (its traceback kept in its folder) and exits 1; the same command then runs it."""
     out = tmp_path / "study"
-    command = ("experiment", "link", "--trials", "2", "--steps", "100", "--batch-episodes", "1",
-               "--workers", "2", "--out", str(out))  # fmt: skip
-    broken = out / "wired" / "trial-1"
+    command = ("experiment", "baseline", "--trials", "3", "--steps", "100", "--batch-episodes",
+               "1", "--workers", "2", "--out", str(out))  # fmt: skip
+    broken = out / "baseline" / "trial-1"
     broken.mkdir(parents=True)
     (broken / "steplog").write_text("in the way")  # the trial cannot make its step log
     code, output = invoke(*command)
@@ -73,14 +73,14 @@ def test_a_failed_trial_leaves_the_others_running_and_reruns_alone(tmp_path: Pat
     assert "run the same command again" in output
     assert "Traceback" in (broken / "failure.txt").read_text()
     finished = sorted(str(p.parent.relative_to(out)) for p in out.rglob("summary.json"))
-    assert finished == ["wired/trial-0", "wireless/trial-0", "wireless/trial-1"]
-    stamp = (out / "wired" / "trial-0" / "summary.json").stat().st_mtime_ns
+    assert finished == ["baseline/trial-0", "baseline/trial-2"]
+    stamp = (out / "baseline" / "trial-0" / "summary.json").stat().st_mtime_ns
     (broken / "steplog").unlink()
     code, output = invoke(*command)
     assert code == 0, output
-    assert "1 trials run, 3 already finished" in output
+    assert "1 trials run, 2 already finished" in output
     assert (broken / "summary.json").exists() and not (broken / "failure.txt").exists()
-    assert (out / "wired" / "trial-0" / "summary.json").stat().st_mtime_ns == stamp
+    assert (out / "baseline" / "trial-0" / "summary.json").stat().st_mtime_ns == stamp
 
 
 # --- train: refusals name the flag and leave no folder ----------------------------------------
