@@ -38,6 +38,17 @@ def rows(path: Path) -> list[dict[str, str]]:
 # --- setups as data ---------------------------------------------------------------------
 
 
+def test_the_example_study_files_load() -> None:
+    folder = Path(__file__).parents[2] / "examples" / "studies"
+    files = sorted(folder.glob("*.toml"))
+    assert files, folder
+    for path in files:
+        study = load_study(path)
+        assert study.name == path.stem
+    wireless = load_study(folder / "link-speedj-t16.toml").setup("wireless, t 16 ms")
+    assert wireless.config.setup.action.speedj_t_s == 0.016
+
+
 def test_every_study_of_the_spec_ships_and_loads() -> None:
     assert built_in_studies() == STUDIES
     cycle = load_study("cycle-time")
