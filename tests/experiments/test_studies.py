@@ -178,6 +178,38 @@ def test_an_interrupted_study_reruns_only_what_is_unfinished(tmp_path: Path) -> 
     assert [row["trials"] for row in summary.values()] == [2, 2]
 
 
+def test_a_real_time_studys_summary_shows_the_timing_of_every_episode(tmp_path: Path) -> None:
+    study = load_study("baseline")
+    plan = StudyPlan(study, tmp_path / "b", trials=1, steps=300, batch_episodes=1)
+    run_study(plan)
+    trial = plan.out_dir / "baseline" / "trial-0"
+    assert "achieved cycle" not in make_figures(plan.out_dir, study) and "achieved cycle" not in (
+        plan.out_dir / "summary.md"
+    ).read_text()  # simulated time keeps every cycle by construction: no timing table
+    # The same trial as if the wall clock had run it, with known timings.
+    config = json.loads((trial / "config.json").read_text())
+    config["setup"]["runtime"]["clock"] = "real"
+    (trial / "config.json").write_text(json.dumps(config))
+    table = rows(trial / "episodes.csv")
+    for number, row in enumerate(table):
+        row.update(achieved_cycle_ms_mean=str(40.0 + number),
+                   achieved_cycle_ms_max=str(41.0 + number),
+                   observation_age_ms_p50=str(float(number)), overruns=str(number % 2))  # fmt: skip
+    table[-1]["end_reason"] = "stale_observation"
+    with (trial / "episodes.csv").open("w", newline="") as file:
+        writer = csv.DictWriter(file, list(table[0]))
+        writer.writeheader()
+        writer.writerows(table)
+    make_figures(plan.out_dir, study)
+    n = len(table)
+    longest_p99 = np.quantile(41.0 + np.arange(n), 0.99)
+    expected = (
+        f"| baseline | {n} | {40.0 + (n - 1) / 2:.3f} | {longest_p99:.2f} "
+        f"| {41.0 + n - 1:.2f} | {n // 2} | 1 | {np.median(np.arange(n)):.2f} |"
+    )
+    assert expected in (plan.out_dir / "summary.md").read_text()
+
+
 def test_a_study_folder_refuses_other_settings(tmp_path: Path) -> None:
     study = load_study("baseline")
     run_study(StudyPlan(study, tmp_path / "b", trials=1, steps=100, batch_episodes=1))

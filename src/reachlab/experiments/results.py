@@ -13,7 +13,10 @@ and writes into ``OUT``:
   wall time; then each setup against the one it is compared with (the study's first,
   or its ``compare_to``): the difference per seed (the same initial networks and
   targets in both) of the whole run's and the last 20 episodes' average return, mean ±
-  standard error, with a two-sided paired t-test over the seeds both have finished.
+  standard error, with a two-sided paired t-test over the seeds both have finished;
+  for a study run in real time, then the timing of every episode of every trial
+  (achieved action cycle, overruns, episodes that did not end at the time limit,
+  observation age), what says whether the wall clock kept the setup.
 
 Each file is written whole (a temporary file, then renamed). ``reachlab plot OUT``
 runs this on its own, e.g. while a study is still running.
@@ -68,6 +71,39 @@ def _per_seed(
 def _finite_mean(values: np.ndarray) -> float:
     finite = values[np.isfinite(values)]
     return float(finite.mean()) if finite.size else math.nan
+
+
+def _timing(paths: list[Path]) -> dict[str, float] | None:
+    """The real-time timing of every episode of ``paths``' trials (None in simulated
+    time, where the clock keeps every cycle by construction)."""
+    clocks = {
+        json.loads((p / "config.json").read_text())["setup"]["runtime"]["clock"]
+        for p in paths
+        if (p / "config.json").exists()
+    }
+    if clocks != {"real"}:
+        return None
+    cycle_mean: list[float] = []
+    cycle_max: list[float] = []
+    age: list[float] = []
+    overruns = early = 0
+    for path in paths:
+        with (path / "episodes.csv").open(encoding="utf-8", newline="") as file:
+            for row in csv.DictReader(file):
+                cycle_mean.append(float(row["achieved_cycle_ms_mean"]))
+                cycle_max.append(float(row["achieved_cycle_ms_max"]))
+                age.append(float(row["observation_age_ms_p50"]))
+                overruns += int(float(row["overruns"]))
+                early += row["end_reason"] != "time_limit"
+    return {
+        "episodes": len(cycle_mean),
+        "cycle_mean_ms": float(np.mean(cycle_mean)),
+        "cycle_max_p99_ms": float(np.quantile(cycle_max, 0.99)),
+        "cycle_max_ms": float(np.max(cycle_max)),
+        "overruns": overruns,
+        "early_ends": early,
+        "age_p50_ms": float(np.median(age)),
+    }
 
 
 def paired_difference(a: dict[int, float], b: dict[int, float]) -> dict[str, float]:
@@ -158,8 +194,9 @@ def make_figures(out_dir: str | Path, study: Study) -> dict[str, Any]:
         plot_learning_curves(
             series, out_dir / name, title=_wrap(title), overlay_trials=study.overlay_trials
         )
+    timing = {label: t for label, paths in trials.items() if (t := _timing(paths))}
     write_text(out_dir / "summary.csv", _summary_csv(rows))
-    write_text(out_dir / "summary.md", _summary_markdown(study, rows))
+    write_text(out_dir / "summary.md", _summary_markdown(study, rows, timing))
     return rows
 
 
@@ -185,7 +222,9 @@ def _p_text(p: float) -> str:
     return "< 0.001" if p < 0.001 else f"{p:.3f}"
 
 
-def _summary_markdown(study: Study, rows: dict[str, dict[str, Any]]) -> str:
+def _summary_markdown(
+    study: Study, rows: dict[str, dict[str, Any]], timing: dict[str, dict[str, float]]
+) -> str:
     lines = [
         f"# {study.name} (version {study.version})",
         "",
@@ -226,6 +265,26 @@ def _summary_markdown(study: Study, rows: dict[str, dict[str, Any]]) -> str:
             "Differences are the setup's minus the compared one's, seed by seed (the same "
             "initial networks and targets), mean ± standard error; p: two-sided paired "
             "t-test over those seeds.",
+        ]
+    if timing:
+        lines += [
+            "",
+            "| setup | episodes | achieved cycle, mean (ms) | longest cycle of an episode: p99 "
+            "(ms) | longest cycle (ms) | overruns | episodes ended early "
+            "| observation age, median (ms) |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for label, t in timing.items():
+            lines.append(
+                f"| {label} | {t['episodes']} | {t['cycle_mean_ms']:.3f} "
+                f"| {t['cycle_max_p99_ms']:.2f} | {t['cycle_max_ms']:.2f} | {t['overruns']} "
+                f"| {t['early_ends']} | {t['age_p50_ms']:.2f} |"
+            )
+        lines += [
+            "",
+            "Real time: every episode of every trial. An overrun is a step whose action "
+            "came after its cycle's deadline; an episode ends early on a protective stop "
+            "or a stale observation (docs/training.md).",
         ]
     return "\n".join(lines) + "\n"
 
