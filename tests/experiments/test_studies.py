@@ -137,11 +137,13 @@ def test_the_paired_difference_is_seed_by_seed_with_a_paired_t_test() -> None:
 @pytest.mark.parametrize("name", STUDIES)
 def test_each_study_runs_end_to_end_at_reduced_scale(name: str, tmp_path: Path) -> None:
     study = load_study(name)
-    plan = StudyPlan(study, tmp_path / name, **TINY)
+    # One trial per setup runs every setup end to end; repeatability needs two seeds.
+    trials = 2 if name == "repeatability" else 1
+    plan = StudyPlan(study, tmp_path / name, **{**TINY, "trials": trials})
     outcome = run_study(plan, workers=2)
-    assert len(outcome.ran) == 2 * len(study.setups)
+    assert len(outcome.ran) == trials * len(study.setups)
     summary = make_figures(plan.out_dir, study)
-    assert all(row["trials"] == 2 for row in summary.values())
+    assert all(row["trials"] == trials for row in summary.values())
     for figure in ("learning-curves.png", "learning-curves-steps.png", "summary.md", "summary.csv"):
         assert (plan.out_dir / figure).stat().st_size > 0
     if name == "repeatability":  # same seeds, same clock: identical runs
