@@ -180,14 +180,14 @@ def test_an_interrupted_study_reruns_only_what_is_unfinished(tmp_path: Path) -> 
     assert [row["trials"] for row in summary.values()] == [2, 2]
 
 
-def test_a_real_time_studys_summary_shows_the_timing_of_every_episode(tmp_path: Path) -> None:
+def test_a_studys_summary_shows_the_timing_of_every_episode_and_its_clock(tmp_path: Path) -> None:
     study = load_study("baseline")
     plan = StudyPlan(study, tmp_path / "b", trials=1, steps=300, batch_episodes=1)
     run_study(plan)
     trial = plan.out_dir / "baseline" / "trial-0"
-    assert "achieved cycle" not in make_figures(plan.out_dir, study) and "achieved cycle" not in (
-        plan.out_dir / "summary.md"
-    ).read_text()  # simulated time keeps every cycle by construction: no timing table
+    make_figures(plan.out_dir, study)
+    # Simulated time keeps every cycle by construction.
+    assert "| baseline | sim | " in (plan.out_dir / "summary.md").read_text()
     # The same trial as if the wall clock had run it, with known timings.
     config = json.loads((trial / "config.json").read_text())
     config["setup"]["runtime"]["clock"] = "real"
@@ -206,7 +206,7 @@ def test_a_real_time_studys_summary_shows_the_timing_of_every_episode(tmp_path: 
     n = len(table)
     longest_p99 = np.quantile(41.0 + np.arange(n), 0.99)
     expected = (
-        f"| baseline | {n} | {40.0 + (n - 1) / 2:.3f} | {longest_p99:.2f} "
+        f"| baseline | real | {n} | {40.0 + (n - 1) / 2:.3f} | {longest_p99:.2f} "
         f"| {41.0 + n - 1:.2f} | {n // 2} | 1 | {np.median(np.arange(n)):.2f} |"
     )
     assert expected in (plan.out_dir / "summary.md").read_text()

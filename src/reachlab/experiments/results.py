@@ -14,9 +14,10 @@ and writes into ``OUT``:
   or its ``compare_to``): the difference per seed (the same initial networks and
   targets in both) of the whole run's and the last 20 episodes' average return, mean ±
   standard error, with a two-sided paired t-test over the seeds both have finished;
-  for a study run in real time, then the timing of every episode of every trial
-  (achieved action cycle, overruns, episodes that did not end at the time limit,
-  observation age), what says whether the wall clock kept the setup.
+  then the timing of every episode of every trial (achieved action cycle, overruns,
+  episodes that did not end at the time limit, observation age): in real time what
+  says whether the wall clock kept the setup, in simulated time the modelled ages
+  (the cycle is kept by construction), to compare the two clocks.
 
 Each file is written whole (a temporary file, then renamed). ``reachlab plot OUT``
 runs this on its own, e.g. while a study is still running.
@@ -73,16 +74,13 @@ def _finite_mean(values: np.ndarray) -> float:
     return float(finite.mean()) if finite.size else math.nan
 
 
-def _timing(paths: list[Path]) -> dict[str, float] | None:
-    """The real-time timing of every episode of ``paths``' trials (None in simulated
-    time, where the clock keeps every cycle by construction)."""
+def _timing(paths: list[Path]) -> dict[str, Any]:
+    """The timing of every episode of ``paths``' trials, and their clock."""
     clocks = {
         json.loads((p / "config.json").read_text())["setup"]["runtime"]["clock"]
         for p in paths
         if (p / "config.json").exists()
     }
-    if clocks != {"real"}:
-        return None
     cycle_mean: list[float] = []
     cycle_max: list[float] = []
     age: list[float] = []
@@ -96,6 +94,7 @@ def _timing(paths: list[Path]) -> dict[str, float] | None:
                 overruns += int(float(row["overruns"]))
                 early += row["end_reason"] != "time_limit"
     return {
+        "clock": " and ".join(sorted(clocks)),
         "episodes": len(cycle_mean),
         "cycle_mean_ms": float(np.mean(cycle_mean)),
         "cycle_max_p99_ms": float(np.quantile(cycle_max, 0.99)),
@@ -194,7 +193,7 @@ def make_figures(out_dir: str | Path, study: Study) -> dict[str, Any]:
         plot_learning_curves(
             series, out_dir / name, title=_wrap(title), overlay_trials=study.overlay_trials
         )
-    timing = {label: t for label, paths in trials.items() if (t := _timing(paths))}
+    timing = {label: _timing(paths) for label, paths in trials.items()}
     write_text(out_dir / "summary.csv", _summary_csv(rows))
     write_text(out_dir / "summary.md", _summary_markdown(study, rows, timing))
     return rows
@@ -223,7 +222,7 @@ def _p_text(p: float) -> str:
 
 
 def _summary_markdown(
-    study: Study, rows: dict[str, dict[str, Any]], timing: dict[str, dict[str, float]]
+    study: Study, rows: dict[str, dict[str, Any]], timing: dict[str, dict[str, Any]]
 ) -> str:
     lines = [
         f"# {study.name} (version {study.version})",
@@ -269,22 +268,24 @@ def _summary_markdown(
     if timing:
         lines += [
             "",
-            "| setup | episodes | achieved cycle, mean (ms) | longest cycle of an episode: p99 "
-            "(ms) | longest cycle (ms) | overruns | episodes ended early "
+            "| setup | clock | episodes | achieved cycle, mean (ms) | longest cycle of an "
+            "episode: p99 (ms) | longest cycle (ms) | overruns | episodes ended early "
             "| observation age, median (ms) |",
-            "|---|---|---|---|---|---|---|---|",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         for label, t in timing.items():
             lines.append(
-                f"| {label} | {t['episodes']} | {t['cycle_mean_ms']:.3f} "
+                f"| {label} | {t['clock']} | {t['episodes']} | {t['cycle_mean_ms']:.3f} "
                 f"| {t['cycle_max_p99_ms']:.2f} | {t['cycle_max_ms']:.2f} | {t['overruns']} "
                 f"| {t['early_ends']} | {t['age_p50_ms']:.2f} |"
             )
         lines += [
             "",
-            "Real time: every episode of every trial. An overrun is a step whose action "
-            "came after its cycle's deadline; an episode ends early on a protective stop "
-            "or a stale observation (docs/training.md).",
+            "Every episode of every trial; the observation age is the median over the "
+            "episodes of each episode's median. An overrun is a step whose action came "
+            "after its cycle's deadline; an episode ends early on a protective stop or a "
+            "stale observation (docs/training.md). In simulated time the clock keeps "
+            "every cycle by construction and the ages are the modelled ones.",
         ]
     return "\n".join(lines) + "\n"
 
