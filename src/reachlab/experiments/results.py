@@ -159,7 +159,8 @@ def make_figures(out_dir: str | Path, study: Study) -> dict[str, Any]:
         whole_run, whole_run_se, _ = mean_and_stderr([v[0] for v in per_seed[label].values()])
         reference = study.reference(study.setup(label))
         comparison: dict[str, Any] = {"compared_to": "", "paired_seeds": ""}
-        if reference is not None and reference.label in per_seed:
+        # Compared only over seeds both have finished (none yet: no comparison).
+        if reference is not None and set(per_seed[label]) & set(per_seed.get(reference.label, {})):
             mine, theirs = per_seed[label], per_seed[reference.label]
             comparison = {"compared_to": reference.label}
             for index, name in ((0, "all_return"), (1, "last_20_return")):
