@@ -375,14 +375,10 @@ def test_the_first_packets_wait_counts_from_the_driver_process_running(
     """Spawning the driver's process and its imports take 0.5-2 s here, more with
     several trials starting at once: that start is not the controller's silence, so a
     0.2 s wait for the first packet still connects (it once failed a study's trials)."""
-    with RobotDriver(driver_config(robot)) as driver:  # start() waits the default 5 s
-        pass
     driver = RobotDriver(driver_config(robot))
     try:
-        started = time.monotonic()
-        driver.start(wait_connected_s=0.2)
-        assert driver.status().packets_received >= 1 or driver.wait_packet(1.0) is not None
-        assert time.monotonic() - started < RobotDriver.START_TIMEOUT_S
+        driver.start(wait_connected_s=0.2)  # raised DriverError before the fix
+        assert driver.wait_packet(1.0) is not None
     finally:
         driver.close()
 

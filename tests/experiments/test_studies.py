@@ -210,6 +210,14 @@ def test_a_studys_summary_shows_the_timing_of_every_episode_and_its_clock(tmp_pa
         f"| {41.0 + n - 1:.2f} | {n // 2} | 1 | {np.median(np.arange(n)):.2f} |"
     )
     assert expected in (plan.out_dir / "summary.md").read_text()
+    # An episodes.csv without the timing columns (a hand-made one) gives no timing row.
+    with (trial / "episodes.csv").open("w", newline="") as file:
+        kept = [k for k in table[0] if k not in ("achieved_cycle_ms_mean", "overruns")]
+        writer = csv.DictWriter(file, kept, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(table)
+    make_figures(plan.out_dir, study)
+    assert "| baseline | real |" not in (plan.out_dir / "summary.md").read_text()
 
 
 def test_a_study_folder_refuses_other_settings(tmp_path: Path) -> None:

@@ -358,9 +358,9 @@ def summary_row(tables: EpisodeTable | Sequence[EpisodeTable], last: int = 20) -
         if len(table) == 0:
             raise ValueError(f"trial {number} has no episodes")
     per_trial = {
-        "return_first": [_finite_mean(t.return_[:last]) for t in trials],
-        "return_last": [_finite_mean(t.return_[-last:]) for t in trials],
-        "final_distance_cm": [_finite_mean(t.final_distance_m[-last:]) * 100 for t in trials],
+        "return_first": [finite_mean(t.return_[:last]) for t in trials],
+        "return_last": [finite_mean(t.return_[-last:]) for t in trials],
+        "final_distance_cm": [finite_mean(t.final_distance_m[-last:]) * 100 for t in trials],
     }
     row: dict[str, Any] = {
         "trials": len(trials),
@@ -374,7 +374,8 @@ def summary_row(tables: EpisodeTable | Sequence[EpisodeTable], last: int = 20) -
     return row
 
 
-def _finite_mean(values: np.ndarray) -> float:
+def finite_mean(values: np.ndarray) -> float:
+    """The mean of the finite entries (NaN when there are none)."""
     finite = values[np.isfinite(values)]
     return float(finite.mean()) if finite.size else math.nan
 

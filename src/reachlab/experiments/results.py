@@ -36,6 +36,7 @@ import numpy as np
 
 from reachlab.analysis.curves import (
     EpisodeTable,
+    finite_mean,
     learning_curve,
     mean_and_stderr,
     plot_learning_curves,
@@ -64,18 +65,20 @@ def _per_seed(
 ) -> dict[int, tuple[float, float]]:
     """Per seed: (the whole run's average return, its last ``last`` episodes')."""
     return {
-        _seed(path): (_finite_mean(t.return_), _finite_mean(t.return_[-last:]))
+        _seed(path): (finite_mean(t.return_), finite_mean(t.return_[-last:]))
         for t, path in zip(tables, paths, strict=True)
     }
 
 
-def _finite_mean(values: np.ndarray) -> float:
-    finite = values[np.isfinite(values)]
-    return float(finite.mean()) if finite.size else math.nan
+TIMING_COLUMNS = (
+    "achieved_cycle_ms_mean", "achieved_cycle_ms_max", "observation_age_ms_p50", "overruns",
+    "end_reason",
+)  # fmt: skip
 
 
-def _timing(paths: list[Path]) -> dict[str, Any]:
-    """The timing of every episode of ``paths``' trials, and their clock."""
+def _timing(paths: list[Path]) -> dict[str, Any] | None:
+    """The timing of every episode of ``paths``' trials, and their clock (None where an
+    ``episodes.csv`` lacks the timing columns, as a hand-made one may)."""
     clocks = {
         json.loads((p / "config.json").read_text())["setup"]["runtime"]["clock"]
         for p in paths
@@ -86,8 +89,11 @@ def _timing(paths: list[Path]) -> dict[str, Any]:
     age: list[float] = []
     overruns = early = 0
     for path in paths:
-        with (path / "episodes.csv").open(encoding="utf-8", newline="") as file:
-            for row in csv.DictReader(file):
+        with (path / "episodes.csv").open(encoding="utf-8-sig", newline="") as file:
+            reader = csv.DictReader(file)
+            if not set(TIMING_COLUMNS) <= set(reader.fieldnames or ()):
+                return None
+            for row in reader:
                 cycle_mean.append(float(row["achieved_cycle_ms_mean"]))
                 cycle_max.append(float(row["achieved_cycle_ms_max"]))
                 age.append(float(row["observation_age_ms_p50"]))
@@ -130,7 +136,7 @@ def finished_trials(out_dir: Path, study: Study) -> dict[str, list[Path]]:
         folder = out_dir / setup.slug
         trials = sorted(
             (p for p in folder.glob("trial-*") if (p / "summary.json").exists()),
-            key=lambda p: int(p.name.split("-")[1]),
+            key=_seed,
         )
         if trials:
             found[setup.label] = trials
@@ -194,7 +200,7 @@ def make_figures(out_dir: str | Path, study: Study) -> dict[str, Any]:
         plot_learning_curves(
             series, out_dir / name, title=_wrap(title), overlay_trials=study.overlay_trials
         )
-    timing = {label: _timing(paths) for label, paths in trials.items()}
+    timing = {label: t for label, paths in trials.items() if (t := _timing(paths)) is not None}
     write_text(out_dir / "summary.csv", _summary_csv(rows))
     write_text(out_dir / "summary.md", _summary_markdown(study, rows, timing))
     return rows

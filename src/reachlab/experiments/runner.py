@@ -29,6 +29,7 @@ reuses: there a trial is one draw of the wall clock.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -180,9 +181,12 @@ def _store_results(run_dir: Path, files: dict[str, bytes]) -> None:
 
 
 def _record_failure(run_dir: Path, error: BaseException) -> None:
-    """Keep a failed trial's traceback (a worker's own, where it has one) in its folder."""
-    run_dir.mkdir(parents=True, exist_ok=True)
-    write_bytes(run_dir / FAILURE_FILE, "".join(traceback.format_exception(error)).encode())
+    """Keep a failed trial's traceback (a worker's own, where it has one) in its folder;
+    a folder that cannot take it (the very reason the trial failed, perhaps) must not
+    stop the other trials."""
+    with contextlib.suppress(OSError):
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_bytes(run_dir / FAILURE_FILE, "".join(traceback.format_exception(error)).encode())
 
 
 # --- the study --------------------------------------------------------------------------
