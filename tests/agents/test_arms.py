@@ -54,6 +54,25 @@ def test_a_batched_run_is_deterministic_and_logs_episodes_in_order(tmp_path: Pat
     assert first.steps == 1200
     saved = json.loads((tmp_path / "a" / "config.json").read_text())
     assert saved["learner"]["collection"] == "auto"
+    # As on one arm, only a batch's first episode starts after the update's pause; the
+    # others start right after their reset's last packet, so their steps fall the
+    # packet-visible latency plus one agent step (p99 4.5 ms) after a packet. Were every
+    # arm paused, those would fall at the pause's phase (here up to 7.9 ms), and about
+    # one action in five would miss the packet after its observation.
+    after_reset = [float(r["observation_age_ms_p50"]) for r in logged if int(r["episode"]) % 4]
+    assert max(after_reset) < 5.0, after_reset
+
+
+def test_the_update_pauses_only_the_arm_whose_episode_follows_it_on_one_arm() -> None:
+    arms = SimulatedArms.build(3, Setup.from_options(reset_motion="place"), 0)
+    try:
+        arms.reset()
+        clocks = [env.unwrapped.runtime.port.now_ns() for env in arms.envs]
+        arms.pause_for_update()
+        after = [env.unwrapped.runtime.port.now_ns() for env in arms.envs]
+        assert after[0] > clocks[0] and after[1:] == clocks[1:]
+    finally:
+        arms.close()
 
 
 def test_one_arm_remains_for_real_time_sac_and_on_request() -> None:

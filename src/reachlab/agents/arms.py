@@ -16,9 +16,11 @@ What stays as in one-arm collection:
   arm order at each reset, so episode ``20 b + j`` (arm ``j`` of batch ``b``) gets the
   same target as episode ``20 b + j`` of one arm run; ``episodes.csv`` lists the
   episodes in that order;
-- every setup element (delays, link, program timing, agent and update latencies) on
-  every arm; arm 0 draws its delay, latency and current-noise streams from the trial
-  seed, as one arm does, arm ``j`` from ``derive_seed(trial seed, "arm j")``.
+- every setup element (delays, link, program timing, agent latency) on every arm, and
+  the learning update's pause where one arm has it: before the batch's first episode
+  (arm 0's), see :meth:`SimulatedArms.pause_for_update`; arm 0 draws its delay,
+  latency and current-noise streams from the trial seed, as one arm does, arm ``j``
+  from ``derive_seed(trial seed, "arm j")``.
 
 What differs: the exploration noise is drawn for 20 arms at a time (so arm ``j``'s
 noise is not what episode ``20 b + j`` drew on one arm), and each arm's episodes start
@@ -78,16 +80,21 @@ class SimulatedArms(DummyVecEnv):
     # --- what training asks of its environment ----------------------------------------
 
     def pause_for_update(self) -> None:
-        """The learning update holds every arm (each arm's clock advances by its own
-        draw of the modelled update time)."""
-        for env in self.envs:
-            env.unwrapped.pause_for_update()  # type: ignore[attr-defined]
+        """The learning update holds arm 0 only, for its draw of the modelled update time.
+
+        On one arm the update falls between a batch's last episode and the next batch's
+        first, so of the 20 episodes of a batch only the first (episode ``20 b``, arm 0's
+        here) starts after it; the other 19 start right after their own reset. Pausing
+        every arm would start every episode after a pause: each arm's step schedule would
+        then fall at the pause's phase against the 8 ms packets rather than just after
+        its reset's last packet, and about one action in five would miss the packet
+        after its observation (2 % on one arm), an extra 8 ms no one-arm run has
+        (docs/training.md, "Batched collection")."""
+        self.envs[0].unwrapped.pause_for_update()  # type: ignore[attr-defined]
 
     def snapshot(self) -> bytes:
         """Every arm, their shared target sequence included, as bytes."""
-        return pickle.dumps(
-            [env.unwrapped for env in self.envs], protocol=pickle.HIGHEST_PROTOCOL
-        )
+        return pickle.dumps([env.unwrapped for env in self.envs], protocol=pickle.HIGHEST_PROTOCOL)
 
     @classmethod
     def restore(cls, snapshot: bytes) -> SimulatedArms:
