@@ -13,14 +13,13 @@ Prints a Markdown table (the one in docs/results.md, "What the update-pause chan
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 from pathlib import Path
 
 import numpy as np
 
 from reachlab.analysis.curves import finite_mean, mean_and_stderr, read_episodes
-from reachlab.experiments.results import paired_difference
+from reachlab.experiments.results import episode_timing, p_text, paired_difference
 from reachlab.experiments.setups import StudySetup
 
 
@@ -28,25 +27,6 @@ def trials(setup: Path) -> dict[int, Path]:
     return {
         int(t.name.split("-")[1]): t for t in setup.glob("trial-*") if (t / "summary.json").exists()
     }
-
-
-def label(setup: Path) -> str:
-    """The setup's label from its study's ``study.json`` (its folder name is the slug)."""
-    study = json.loads((setup.parent / "study.json").read_text())
-    for name in study.get("setups", []):
-        if StudySetup(label=name).slug == setup.name:
-            return str(name)
-    return setup.name
-
-
-def age_median(trial: Path) -> list[float]:
-    """Each episode's median observation age (ms)."""
-    with (trial / "episodes.csv").open(newline="") as file:
-        return [float(row["observation_age_ms_p50"]) for row in csv.DictReader(file)]
-
-
-def _p(p: float) -> str:
-    return "—" if p != p else ("< 0.001" if p < 0.001 else f"{p:.3f}")
 
 
 def main() -> None:
@@ -60,8 +40,8 @@ def main() -> None:
         "before → after | difference | p | observation age, median (ms), before → after |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
-    labels = json.loads((args.after / "study.json").read_text())["setups"]
-    for setup in (args.after / StudySetup(label=name).slug for name in labels):
+    for label in json.loads((args.after / "study.json").read_text())["setups"]:
+        setup = args.after / StudySetup(label=label).slug
         before, after = trials(args.before / setup.name), trials(setup)
         seeds = sorted(set(before) & set(after))
         if not seeds:
@@ -77,8 +57,10 @@ def main() -> None:
             side: {s: finite_mean(t.return_[-args.last :]) for s, t in v.items()}
             for side, v in tables.items()
         }
-        ages = {
-            side: float(np.median([a for s in seeds for a in age_median(found[s])]))
+        ages = {  # the median over every episode of each episode's median
+            side: timing["age_p50_ms"]
+            if (timing := episode_timing([found[s] for s in seeds]))
+            else float("nan")
             for side, found in (("before", before), ("after", after))
         }
 
@@ -86,13 +68,13 @@ def main() -> None:
             mean, se, _ = mean_and_stderr(np.array(list(values.values())))
             return f"{mean:.1f} ± {se:.1f}"
 
-        row = [label(setup), str(len(seeds))]
+        row = [label, str(len(seeds))]
         for measure in (whole, last):
             d = paired_difference(measure["after"], measure["before"])
             row += [
                 f"{level(measure['before'])} → {level(measure['after'])}",
                 f"{d['mean']:+.1f} ± {d['se']:.1f}",
-                _p(d["p"]),
+                p_text(d["p"]),
             ]
         row.append(f"{ages['before']:.2f} → {ages['after']:.2f}")
         print("| " + " | ".join(row) + " |")

@@ -57,8 +57,8 @@ def test_a_batched_run_is_deterministic_and_logs_episodes_in_order(tmp_path: Pat
     # As on one arm, only a batch's first episode starts after the update's pause; the
     # others start right after their reset's last packet, so their steps fall the
     # packet-visible latency plus one agent step (p99 4.5 ms) after a packet. Were every
-    # arm paused, those would fall at the pause's phase (here up to 7.9 ms), and about
-    # one action in five would miss the packet after its observation.
+    # arm paused, those would fall at the pause's phase (6.5 ms here before the fix), and
+    # about one action in five would miss the packet after its observation.
     after_reset = [float(r["observation_age_ms_p50"]) for r in logged if int(r["episode"]) % 4]
     assert max(after_reset) < 5.0, after_reset
 

@@ -76,7 +76,7 @@ TIMING_COLUMNS = (
 )  # fmt: skip
 
 
-def _timing(paths: list[Path]) -> dict[str, Any] | None:
+def episode_timing(paths: list[Path]) -> dict[str, Any] | None:
     """The timing of every episode of ``paths``' trials, and their clock (None where an
     ``episodes.csv`` lacks the timing columns, as a hand-made one may)."""
     clocks = {
@@ -200,7 +200,9 @@ def make_figures(out_dir: str | Path, study: Study) -> dict[str, Any]:
         plot_learning_curves(
             series, out_dir / name, title=_wrap(title), overlay_trials=study.overlay_trials
         )
-    timing = {label: t for label, paths in trials.items() if (t := _timing(paths)) is not None}
+    timing = {
+        label: t for label, paths in trials.items() if (t := episode_timing(paths)) is not None
+    }
     write_text(out_dir / "summary.csv", _summary_csv(rows))
     write_text(out_dir / "summary.md", _summary_markdown(study, rows, timing))
     return rows
@@ -222,7 +224,7 @@ def _summary_csv(rows: dict[str, dict[str, Any]]) -> str:
     return buffer.getvalue()
 
 
-def _p_text(p: float) -> str:
+def p_text(p: float) -> str:
     if math.isnan(p):
         return "—"
     return "< 0.001" if p < 0.001 else f"{p:.3f}"
@@ -262,9 +264,9 @@ def _summary_markdown(
             lines.append(
                 f"| {row['setup']} | {row['compared_to']} | {row['paired_seeds']} "
                 f"| {row['all_return_diff']:+.1f} ± {row['all_return_diff_se']:.1f} "
-                f"| {_p_text(row['all_return_p'])} "
+                f"| {p_text(row['all_return_p'])} "
                 f"| {row['last_20_return_diff']:+.1f} ± {row['last_20_return_diff_se']:.1f} "
-                f"| {_p_text(row['last_20_return_p'])} |"
+                f"| {p_text(row['last_20_return_p'])} |"
             )
         lines += [
             "",
